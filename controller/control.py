@@ -1,0 +1,414 @@
+"""Controllers: a reference sample and the measured state in, six muscle pressures out.
+
+* ``paper``: the computed-torque feedforward of Prattico, Dzahir and Yamamoto. Newton-Euler
+  torques of the reference; in each mono-articular pair the antagonist holds the base force R
+  and the agonist pulls C/l + R; pressures by the closed-form inverse of the PAM fit. What the
+  paper leaves open is filled as docs/controllers.md explains: the moment arm ``l`` is each
+  muscle's own posture-dependent moment arm at the reference posture (the agonist's force is
+  chosen so that the pair's net torque is exactly C, which is C/l + R when both arms are equal);
+  the bi-articular pair holds R on both muscles, and the mono-articular pairs take the computed
+  torque minus the torque that co-contraction produces; the nominal joint damping is part of the
+  feedforward torque.
+* ``allocation``: the same computed torque shared by all six muscles: the forces closest to the
+  base force R (least squares) that produce the torque exactly with every force within what the
+  muscle can deliver at its contraction; when no such forces exist, the reachable torque closest
+  to the wanted one.
+* ``feedback``: the classic computed-torque law tau = M(q)(qdd_ref + Kp e + Kd de) + C(q, qd) + g(q)
+  on the measured angles (velocity from filtered differences), allocated as above.
+* :class:`LagCompensated` wraps any of them: it inverts the regulators' known first-order lag
+  and dead time by commanding p(t + d) + tau dp/dt(t + d), the derivative taken along the
+  reference (not of the noisy measurement).
+
+All three evaluate the muscle geometry at the *reference* posture: a muscle's force then
+changes with the leg's deviation from the reference in the restoring direction (the PAMs'
+intrinsic stiffness under co-contraction), which is what keeps the paper's open-loop scheme
+stable. Using the measured posture would cancel that stiffness.
+
+Outputs are not safe to send as they are: every command passes controller.safety first.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import NamedTuple, Sequence
+
+from controller.model import OrthosisModel
+from controller.pam import SATURATED
+from controller.params import MUSCLE_NAMES
+from controller.trajectories import RefSample, Trajectory
+
+N_MUSCLES = len(MUSCLE_NAMES)
+HIP_FLEXOR, HIP_EXTENSOR, KNEE_FLEXOR, KNEE_EXTENSOR, BI_FLEXOR, BI_EXTENSOR = range(N_MUSCLES)
+CONTROLLER_NAMES = ("paper", "allocation", "feedback")
+
+
+class Measurement(NamedTuple):
+    """What a device reports at one control instant."""
+
+    time_s: float
+    hip_rad: float
+    knee_rad: float
+    pressure_mpa: tuple[float, ...] | None = None  # measured regulator outputs, if any
+
+
+class ControlOutput(NamedTuple):
+    pressure_mpa: tuple[float, ...]  # six commands [MPa], muscle order
+    force_n: tuple[float, ...]  # the forces the controller wanted [N]
+    flags: tuple[int, ...]  # PressureFlag bits per muscle
+    tau_ref_nm: tuple[float, float]  # inverse-dynamics torque of the reference (rigid body)
+
+    @property
+    def saturation_mask(self) -> int:
+        """Bit i set when muscle i could not deliver its force (or an input was invalid)."""
+        mask = 0
+        for i, f in enumerate(self.flags):
+            if f & SATURATED:
+                mask |= 1 << i
+        return mask
+
+
+class Controller(ABC):
+    """Same interface for every controller: observe the measurement, compute six pressures."""
+
+    name: str = "controller"
+
+    def __init__(self, model: OrthosisModel, base_force_n: float | None = None) -> None:
+        self.model = model
+        self.base_force_n = model.params.control.base_force_n if base_force_n is None else float(base_force_n)
+        if not (math.isfinite(self.base_force_n) and self.base_force_n >= 0.0):
+            raise ValueError(f"base force must be a finite, non-negative force in N, got {base_force_n!r}")
+
+    def reset(self) -> None:
+        """Forget any state (velocity estimates) before a new run."""
+
+    def observe(self, meas: Measurement) -> None:
+        """Take in a new measurement (updates estimators; default: nothing to estimate)."""
+
+    @abstractmethod
+    def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        """Pressures for a reference sample, given the latest measurement. No side effects."""
+
+    def step(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        self.observe(meas)
+        return self.compute(ref, meas)
+
+    def settled_pressure_mpa(self, ref: RefSample, meas: Measurement) -> tuple[float, ...]:
+        """The regulator outputs this controller wants at ``ref``: where a simulated session
+        starts its regulators, so that the run begins in the steady state of its first sample."""
+        return self.compute(ref, meas).pressure_mpa
+
+    def describe(self) -> dict:
+        return {"name": self.name, "base_force_n": self.base_force_n}
+
+    # ------------------------------------------------------------- helpers
+    def _feedforward_torque(self, ref: RefSample) -> tuple[float, float, float, float]:
+        """(ID hip, ID knee, hip + nominal damping, knee + nominal damping) [N m]."""
+        t1, t2 = self.model.dynamics.inverse(*ref)
+        b1, b2 = self.model.damping_nms_per_rad
+        return t1, t2, t1 + b1 * ref.hip_rad_s, t2 + b2 * ref.knee_rad_s
+
+    def _pressures(self, forces: Sequence[float], contraction: Sequence[float]) -> tuple[tuple, tuple]:
+        inv = self.model.pam.pressure_for_force
+        out = [inv(f, y) for f, y in zip(forces, contraction)]
+        return tuple(p for p, _ in out), tuple(fl for _, fl in out)
+
+
+def _pair_forces(torque_nm: float, r_pos_m: float, r_neg_m: float, base_n: float) -> tuple[float, float]:
+    """Forces of an antagonist pair (arms r_pos > 0 > r_neg) giving ``torque_nm`` exactly.
+
+    The antagonist holds the base force and the agonist takes the rest: the paper's C/l + R
+    when the two arms are equal. The switch between agonists happens where both at the base
+    force give the torque, so the forces are continuous in the torque.
+    """
+    if torque_nm >= base_n * (r_pos_m + r_neg_m):
+        return (torque_nm - base_n * r_neg_m) / r_pos_m, base_n
+    return base_n, (torque_nm - base_n * r_pos_m) / r_neg_m
+
+
+class PaperController(Controller):
+    """The paper's computed-torque feedforward (open loop: the measurement is not used)."""
+
+    name = "paper"
+
+    def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        id1, id2, t1, t2 = self._feedforward_torque(ref)
+        g = self.model.geometry.at(ref.hip_rad, ref.knee_rad)
+        rh, rk = g.moment_arm_hip_m, g.moment_arm_knee_m
+        base = self.base_force_n
+        # Bi-articular pair at the base force; the mono pairs take what remains.
+        t1 -= base * (rh[BI_FLEXOR] + rh[BI_EXTENSOR])
+        t2 -= base * (rk[BI_FLEXOR] + rk[BI_EXTENSOR])
+        f_hip_ext, f_hip_flex = _pair_forces(t1, rh[HIP_EXTENSOR], rh[HIP_FLEXOR], base)
+        f_knee_flex, f_knee_ext = _pair_forces(t2, rk[KNEE_FLEXOR], rk[KNEE_EXTENSOR], base)
+        forces = (f_hip_flex, f_hip_ext, f_knee_flex, f_knee_ext, base, base)
+        pressures, flags = self._pressures(forces, g.contraction)
+        return ControlOutput(pressures, forces, flags, (id1, id2))
+
+
+def allocate_forces(
+    torque_nm: tuple[float, float],
+    moment_arms_hip_m: Sequence[float],
+    moment_arms_knee_m: Sequence[float],
+    lower_n: Sequence[float],
+    upper_n: Sequence[float],
+    base_n: float,
+) -> tuple[tuple[float, ...], bool]:
+    """Muscle forces closest to ``base_n`` that produce ``torque_nm`` within the bounds.
+
+    minimize sum (F_i - R)^2  subject to  sum r_i F_i = tau  and  lower <= F <= upper.
+
+    Solved in the dual: F(lambda) = clip(R + A^T lambda, lower, upper) with A = R(q)^T (2 x 6), and
+    semismooth Newton on A F(lambda) = tau (a 2 x 2 system per iteration, a few iterations). When
+    the torque is outside the reachable set or Newton stalls, scipy's bounded least squares gives
+    the forces whose torque is closest to the wanted one. Returns (forces, exact).
+    """
+    n = len(lower_n)
+    rh, rk = moment_arms_hip_m, moment_arms_knee_m
+    t1, t2 = torque_nm
+    base = [min(max(base_n, lower_n[i]), upper_n[i]) for i in range(n)]
+    scale = 1e-6 * (1.0 + abs(t1) + abs(t2))
+    l1 = l2 = 0.0
+    forces = list(base)
+    for _ in range(30):
+        free_11 = free_12 = free_22 = 0.0
+        g1 = -t1
+        g2 = -t2
+        for i in range(n):
+            z = base_n + rh[i] * l1 + rk[i] * l2
+            if z <= lower_n[i]:
+                f = lower_n[i]
+            elif z >= upper_n[i]:
+                f = upper_n[i]
+            else:
+                f = z
+                free_11 += rh[i] * rh[i]
+                free_12 += rh[i] * rk[i]
+                free_22 += rk[i] * rk[i]
+            forces[i] = f
+            g1 += rh[i] * f
+            g2 += rk[i] * f
+        if abs(g1) + abs(g2) <= scale:
+            return tuple(forces), True
+        det = free_11 * free_22 - free_12 * free_12
+        if det <= 1e-14 * (free_11 + free_22 + 1e-30) ** 2:
+            break  # the free muscles cannot move the torque in every direction
+        l1 -= (free_22 * g1 - free_12 * g2) / det
+        l2 -= (free_11 * g2 - free_12 * g1) / det
+    return _closest_reachable(torque_nm, rh, rk, lower_n, upper_n, base_n)
+
+
+def _closest_reachable(torque_nm, rh, rk, lower_n, upper_n, base_n) -> tuple[tuple[float, ...], bool]:
+    import numpy as np
+    from scipy.optimize import lsq_linear
+
+    a = np.array([list(rh), list(rk)])
+    n = a.shape[1]
+    # Torque error first; a small pull towards the base force makes the answer unique.
+    weight = 1e-3 * float(np.max(np.abs(a)))
+    lhs = np.vstack([a, weight * np.eye(n)])
+    rhs = np.concatenate([np.asarray(torque_nm, dtype=float), weight * base_n * np.ones(n)])
+    lower = np.asarray(lower_n, dtype=float)
+    upper = np.maximum(np.asarray(upper_n, dtype=float), lower)
+    sol = lsq_linear(lhs, rhs, bounds=(lower, upper + 1e-12), method="bvls")
+    forces = np.clip(sol.x, lower, upper)
+    exact = bool(np.max(np.abs(a @ forces - np.asarray(torque_nm))) <= 1e-6 * (1.0 + np.abs(torque_nm).sum()))
+    return tuple(float(f) for f in forces), exact
+
+
+class AllocationController(Controller):
+    """Computed torque shared by all six muscles within their force range (see module doc)."""
+
+    name = "allocation"
+
+    def _allocate(self, torque_nm: tuple[float, float], ref: RefSample):
+        g = self.model.geometry.at(ref.hip_rad, ref.knee_rad)
+        bounds = [self.model.pam.force_bounds_n(y) for y in g.contraction]
+        forces, _ = allocate_forces(
+            torque_nm,
+            g.moment_arm_hip_m,
+            g.moment_arm_knee_m,
+            [b[0] for b in bounds],
+            [b[1] for b in bounds],
+            self.base_force_n,
+        )
+        return forces, g.contraction
+
+    def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        id1, id2, t1, t2 = self._feedforward_torque(ref)
+        forces, contraction = self._allocate((t1, t2), ref)
+        pressures, flags = self._pressures(forces, contraction)
+        return ControlOutput(pressures, forces, flags, (id1, id2))
+
+
+class VelocityEstimator:
+    """Joint velocities from successive potentiometer readings: differences, first-order low-pass."""
+
+    def __init__(self, cutoff_hz: float) -> None:
+        self.cutoff_hz = float(cutoff_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self._last: Measurement | None = None
+        self.rad_s = (0.0, 0.0)
+
+    def update(self, meas: Measurement) -> None:
+        last = self._last
+        if last is not None and meas.time_s > last.time_s and math.isfinite(meas.hip_rad + meas.knee_rad):
+            dt = meas.time_s - last.time_s
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt)
+            v1, v2 = self.rad_s
+            v1 += alpha * ((meas.hip_rad - last.hip_rad) / dt - v1)
+            v2 += alpha * ((meas.knee_rad - last.knee_rad) / dt - v2)
+            self.rad_s = (v1, v2)
+        if math.isfinite(meas.hip_rad + meas.knee_rad):
+            self._last = meas
+
+
+class FeedbackController(AllocationController):
+    """Computed-torque with PD on the measured angles: M(q)(qdd_ref + Kp e + Kd de) + C + g."""
+
+    name = "feedback"
+
+    def __init__(
+        self,
+        model: OrthosisModel,
+        base_force_n: float | None = None,
+        kp_per_s2: tuple[float, float] | None = None,
+        kd_per_s: tuple[float, float] | None = None,
+        velocity_filter_hz: float | None = None,
+    ) -> None:
+        super().__init__(model, base_force_n)
+        c = model.params.control
+        self.kp_per_s2 = tuple(c.feedback_kp_per_s2 if kp_per_s2 is None else kp_per_s2)
+        self.kd_per_s = tuple(c.feedback_kd_per_s if kd_per_s is None else kd_per_s)
+        for name, gains in (("kp_per_s2", self.kp_per_s2), ("kd_per_s", self.kd_per_s)):
+            if len(gains) != 2 or not all(math.isfinite(g) and g >= 0.0 for g in gains):
+                raise ValueError(f"{name} must be two finite, non-negative gains (hip, knee), got {gains!r}")
+        self.velocity_filter_hz = c.velocity_filter_hz if velocity_filter_hz is None else float(velocity_filter_hz)
+        self.velocity = VelocityEstimator(self.velocity_filter_hz)
+
+    def reset(self) -> None:
+        self.velocity.reset()
+
+    def observe(self, meas: Measurement) -> None:
+        self.velocity.update(meas)
+
+    def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        dyn = self.model.dynamics
+        q1, q2 = meas.hip_rad, meas.knee_rad
+        if not (math.isfinite(q1) and math.isfinite(q2)):
+            q1, q2 = ref.hip_rad, ref.knee_rad  # the safety layer stops the run on a bad sensor
+        v1, v2 = self.velocity.rad_s
+        kp1, kp2 = self.kp_per_s2
+        kd1, kd2 = self.kd_per_s
+        a1 = ref.hip_rad_s2 + kp1 * (ref.hip_rad - q1) + kd1 * (ref.hip_rad_s - v1)
+        a2 = ref.knee_rad_s2 + kp2 * (ref.knee_rad - q2) + kd2 * (ref.knee_rad_s - v2)
+        t1, t2 = dyn.inverse(q1, q2, v1, v2, a1, a2)
+        b1, b2 = self.model.damping_nms_per_rad
+        t1 += b1 * v1
+        t2 += b2 * v2
+        forces, contraction = self._allocate((t1, t2), ref)
+        pressures, flags = self._pressures(forces, contraction)
+        id1, id2 = dyn.inverse(*ref)
+        return ControlOutput(pressures, forces, flags, (id1, id2))
+
+    def describe(self) -> dict:
+        return {
+            **super().describe(),
+            "kp_per_s2": list(self.kp_per_s2),
+            "kd_per_s": list(self.kd_per_s),
+            "velocity_filter_hz": self.velocity_filter_hz,
+        }
+
+
+class LagCompensated(Controller):
+    """Pneumatic lag compensation around any controller.
+
+    For regulators that behave as tau p_dot + p = u(t - d), the command u(t) = p*(t + d) +
+    tau dp*/dt(t + d) makes the pressure follow the wanted p*. p* is the inner controller's output
+    at time t + d: the reference sampled then, and the measured posture predicted to then with a
+    filtered velocity estimate (which only controllers that use the measurement see). Its time
+    derivative is a difference quotient over ``step_s``, along the reference and the predicted
+    posture, so the raw sensor noise is not differentiated.
+    """
+
+    def __init__(
+        self,
+        inner: Controller,
+        trajectory: Trajectory,
+        time_constant_s: float | None = None,
+        dead_time_s: float | None = None,
+        step_s: float = 0.005,
+        velocity_filter_hz: float | None = None,
+    ) -> None:
+        super().__init__(inner.model, inner.base_force_n)
+        pn = inner.model.params.pneumatics
+        self.inner = inner
+        self.trajectory = trajectory
+        self.time_constant_s = pn.time_constant_s if time_constant_s is None else float(time_constant_s)
+        self.dead_time_s = pn.dead_time_s if dead_time_s is None else float(dead_time_s)
+        self.step_s = float(step_s)
+        self.velocity = VelocityEstimator(inner.model.params.control.velocity_filter_hz
+                                          if velocity_filter_hz is None else velocity_filter_hz)
+        self.name = f"{inner.name}+lag"
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.velocity.reset()
+
+    def observe(self, meas: Measurement) -> None:
+        self.inner.observe(meas)
+        self.velocity.update(meas)
+
+    def _ahead(self, meas: Measurement, dt_s: float) -> tuple[RefSample, Measurement]:
+        v1, v2 = self.velocity.rad_s
+        t = meas.time_s + dt_s
+        predicted = meas._replace(time_s=t, hip_rad=meas.hip_rad + dt_s * v1, knee_rad=meas.knee_rad + dt_s * v2)
+        return self.trajectory.sample(t), predicted
+
+    def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        d, h = self.dead_time_s, self.step_s
+        now = self.inner.compute(*self._ahead(meas, d))
+        ahead = self.inner.compute(*self._ahead(meas, d + h))
+        k = self.time_constant_s / h
+        pressures = tuple(p0 + k * (p1 - p0) for p0, p1 in zip(now.pressure_mpa, ahead.pressure_mpa))
+        # The reference torque logged is the one at the current time, as for any controller.
+        id1, id2 = self.model.dynamics.inverse(*ref)
+        return ControlOutput(pressures, now.force_n, now.flags, (id1, id2))
+
+    def settled_pressure_mpa(self, ref: RefSample, meas: Measurement) -> tuple[float, ...]:
+        # The wanted pressures, not the lead the regulators need to reach them.
+        return self.inner.settled_pressure_mpa(ref, meas)
+
+    def describe(self) -> dict:
+        return {
+            **self.inner.describe(),
+            "name": self.name,
+            "lag_compensation": {"time_constant_s": self.time_constant_s, "dead_time_s": self.dead_time_s},
+        }
+
+
+def make_controller(
+    name: str,
+    model: OrthosisModel,
+    trajectory: Trajectory | None = None,
+    base_force_n: float | None = None,
+    lag_compensation: bool = False,
+    rate_hz: float | None = None,
+) -> Controller:
+    """A controller by name (``paper``, ``allocation``, ``feedback``), optionally lag-compensated."""
+    if name == "paper":
+        ctrl: Controller = PaperController(model, base_force_n)
+    elif name == "allocation":
+        ctrl = AllocationController(model, base_force_n)
+    elif name == "feedback":
+        ctrl = FeedbackController(model, base_force_n)
+    else:
+        raise ValueError(f"unknown controller '{name}'; choose one of {', '.join(CONTROLLER_NAMES)}")
+    if lag_compensation:
+        if trajectory is None:
+            raise ValueError("lag compensation needs the trajectory (it looks ahead along the reference)")
+        period = 1.0 / (rate_hz or model.params.control.rate_hz)
+        ctrl = LagCompensated(ctrl, trajectory, step_s=period)
+    return ctrl

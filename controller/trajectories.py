@@ -1,0 +1,266 @@
+"""Reference trajectories: sine, shaped square and recorded walk, with exact derivatives.
+
+Every trajectory gives, for a time, the reference posture (hip_rad = th1, knee_rad = th2, the
+orthosis convention of docs/conventions.md) and its first and second time derivatives: the
+computed-torque controllers differentiate nothing themselves.
+
+``sample(t_s)`` is plain Python (the control loop calls it once per period);
+``sample_array(t_s)`` is the vectorized form (feasibility checks, figures, batch runs).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import numpy as np
+
+
+class TrajectoryError(ValueError):
+    """A trajectory that cannot be built or run; the message says what and where."""
+
+
+class RefSample(NamedTuple):
+    """One reference sample: posture [rad], velocity [rad/s], acceleration [rad/s^2]."""
+
+    hip_rad: float
+    knee_rad: float
+    hip_rad_s: float
+    knee_rad_s: float
+    hip_rad_s2: float
+    knee_rad_s2: float
+
+
+class RefArrays(NamedTuple):
+    """Reference samples at many times: arrays of shape (N,)."""
+
+    time_s: np.ndarray
+    hip_rad: np.ndarray
+    knee_rad: np.ndarray
+    hip_rad_s: np.ndarray
+    knee_rad_s: np.ndarray
+    hip_rad_s2: np.ndarray
+    knee_rad_s2: np.ndarray
+
+
+class Trajectory(ABC):
+    """A reference for both joints. Periodic ones repeat forever with ``period_s``."""
+
+    kind: str = "trajectory"
+
+    @property
+    @abstractmethod
+    def period_s(self) -> float:
+        """Period of the repeating pattern [s]."""
+
+    @abstractmethod
+    def sample(self, t_s: float) -> RefSample:
+        """Reference at one time (plain floats)."""
+
+    @abstractmethod
+    def sample_array(self, t_s: np.ndarray) -> RefArrays:
+        """Reference at many times (vectorized)."""
+
+    @abstractmethod
+    def describe(self) -> dict:
+        """The trajectory and its parameters, JSON-ready (for meta.json)."""
+
+
+def _check_positive(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+        raise TrajectoryError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def _check_finite(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value)):
+        raise TrajectoryError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+class SineTrajectory(Trajectory):
+    """q_j(t) = mean_j + amplitude_j sin(2 pi f t + phase_j), exact derivatives.
+
+    Defaults are the paper's section 5: hip 1.57 +- 0.4 rad, knee 0.4 +- 0.4 rad.
+    """
+
+    kind = "sine"
+
+    def __init__(
+        self,
+        frequency_hz: float,
+        hip_mean_rad: float = 1.57,
+        hip_amplitude_rad: float = 0.4,
+        knee_mean_rad: float = 0.4,
+        knee_amplitude_rad: float = 0.4,
+        hip_phase_rad: float = 0.0,
+        knee_phase_rad: float = 0.0,
+    ) -> None:
+        self.frequency_hz = _check_positive("frequency_hz", frequency_hz)
+        self.hip_mean_rad = _check_finite("hip_mean_rad", hip_mean_rad)
+        self.knee_mean_rad = _check_finite("knee_mean_rad", knee_mean_rad)
+        self.hip_amplitude_rad = _check_finite("hip_amplitude_rad", hip_amplitude_rad)
+        self.knee_amplitude_rad = _check_finite("knee_amplitude_rad", knee_amplitude_rad)
+        if self.hip_amplitude_rad < 0 or self.knee_amplitude_rad < 0:
+            raise TrajectoryError("amplitudes must not be negative (use a phase of pi to invert)")
+        self.hip_phase_rad = _check_finite("hip_phase_rad", hip_phase_rad)
+        self.knee_phase_rad = _check_finite("knee_phase_rad", knee_phase_rad)
+        self._w = 2.0 * math.pi * self.frequency_hz
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.frequency_hz
+
+    def sample(self, t_s: float) -> RefSample:
+        w = self._w
+        a1, a2 = self.hip_amplitude_rad, self.knee_amplitude_rad
+        x1, x2 = w * t_s + self.hip_phase_rad, w * t_s + self.knee_phase_rad
+        s1, c1, s2, c2 = math.sin(x1), math.cos(x1), math.sin(x2), math.cos(x2)
+        return RefSample(
+            self.hip_mean_rad + a1 * s1,
+            self.knee_mean_rad + a2 * s2,
+            a1 * w * c1,
+            a2 * w * c2,
+            -a1 * w * w * s1,
+            -a2 * w * w * s2,
+        )
+
+    def sample_array(self, t_s: np.ndarray) -> RefArrays:
+        t = np.asarray(t_s, dtype=float)
+        w = self._w
+        x1, x2 = w * t + self.hip_phase_rad, w * t + self.knee_phase_rad
+        a1, a2 = self.hip_amplitude_rad, self.knee_amplitude_rad
+        return RefArrays(
+            t,
+            self.hip_mean_rad + a1 * np.sin(x1),
+            self.knee_mean_rad + a2 * np.sin(x2),
+            a1 * w * np.cos(x1),
+            a2 * w * np.cos(x2),
+            -a1 * w * w * np.sin(x1),
+            -a2 * w * w * np.sin(x2),
+        )
+
+    def describe(self) -> dict:
+        return {
+            "kind": self.kind,
+            "frequency_hz": self.frequency_hz,
+            "hip_mean_rad": self.hip_mean_rad,
+            "hip_amplitude_rad": self.hip_amplitude_rad,
+            "knee_mean_rad": self.knee_mean_rad,
+            "knee_amplitude_rad": self.knee_amplitude_rad,
+            "hip_phase_rad": self.hip_phase_rad,
+            "knee_phase_rad": self.knee_phase_rad,
+        }
+
+
+def _min_jerk(tau):
+    """Minimum-jerk step s(tau) on [0, 1] and its derivatives ds/dtau, d2s/dtau2."""
+    t2 = tau * tau
+    s = t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2)
+    ds = 30.0 * t2 * (1.0 - 2.0 * tau + t2)
+    dds = 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2)
+    return s, ds, dds
+
+
+class SquareTrajectory(Trajectory):
+    """Square wave between mean - amplitude and mean + amplitude with shaped transitions.
+
+    Each half period starts with a minimum-jerk transition (the quintic 10 s^3 - 15 s^4 + 6 s^5)
+    of ``transition_s`` seconds: position, velocity and acceleration are continuous and the
+    acceleration is bounded by 5.77 * (2 amplitude) / transition_s^2. An ideal square wave has
+    unbounded acceleration, which no computed-torque controller can feed forward. The cycle
+    starts at the low level: [0, T/2) rises then holds high, [T/2, T) falls then holds low.
+    """
+
+    kind = "square"
+
+    def __init__(
+        self,
+        frequency_hz: float,
+        hip_mean_rad: float = 1.57,
+        hip_amplitude_rad: float = 0.4,
+        knee_mean_rad: float = 0.4,
+        knee_amplitude_rad: float = 0.4,
+        transition_s: float = 0.5,
+    ) -> None:
+        self.frequency_hz = _check_positive("frequency_hz", frequency_hz)
+        self.hip_mean_rad = _check_finite("hip_mean_rad", hip_mean_rad)
+        self.knee_mean_rad = _check_finite("knee_mean_rad", knee_mean_rad)
+        self.hip_amplitude_rad = _check_finite("hip_amplitude_rad", hip_amplitude_rad)
+        self.knee_amplitude_rad = _check_finite("knee_amplitude_rad", knee_amplitude_rad)
+        if self.hip_amplitude_rad < 0 or self.knee_amplitude_rad < 0:
+            raise TrajectoryError("amplitudes must not be negative")
+        self.transition_s = _check_positive("transition_s", transition_s)
+        if self.transition_s > 0.5 / self.frequency_hz:
+            raise TrajectoryError(
+                f"transition_s = {self.transition_s} s does not fit in half a period "
+                f"({0.5 / self.frequency_hz:.3f} s at {self.frequency_hz} Hz)"
+            )
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.frequency_hz
+
+    def _level(self, t_s):
+        """Normalized level in [-1, 1] and its first and second time derivatives."""
+        period = 1.0 / self.frequency_hz
+        half = 0.5 * period
+        tt = self.transition_s
+        phase = t_s % period
+        rising = phase < half
+        local = phase if rising else phase - half
+        if local >= tt:
+            return (1.0 if rising else -1.0), 0.0, 0.0
+        s, ds, dds = _min_jerk(local / tt)
+        sign = 1.0 if rising else -1.0
+        return sign * (2.0 * s - 1.0), sign * 2.0 * ds / tt, sign * 2.0 * dds / (tt * tt)
+
+    def sample(self, t_s: float) -> RefSample:
+        v, dv, ddv = self._level(t_s)
+        a1, a2 = self.hip_amplitude_rad, self.knee_amplitude_rad
+        return RefSample(
+            self.hip_mean_rad + a1 * v, self.knee_mean_rad + a2 * v, a1 * dv, a2 * dv, a1 * ddv, a2 * ddv
+        )
+
+    def sample_array(self, t_s: np.ndarray) -> RefArrays:
+        t = np.asarray(t_s, dtype=float)
+        period = 1.0 / self.frequency_hz
+        half = 0.5 * period
+        tt = self.transition_s
+        phase = np.mod(t, period)
+        rising = phase < half
+        local = np.where(rising, phase, phase - half)
+        sign = np.where(rising, 1.0, -1.0)
+        s, ds, dds = _min_jerk(np.clip(local / tt, 0.0, 1.0))
+        moving = local < tt
+        v = sign * (2.0 * s - 1.0)
+        dv = np.where(moving, sign * 2.0 * ds / tt, 0.0)
+        ddv = np.where(moving, sign * 2.0 * dds / (tt * tt), 0.0)
+        a1, a2 = self.hip_amplitude_rad, self.knee_amplitude_rad
+        return RefArrays(
+            t,
+            self.hip_mean_rad + a1 * v,
+            self.knee_mean_rad + a2 * v,
+            a1 * dv,
+            a2 * dv,
+            a1 * ddv,
+            a2 * ddv,
+        )
+
+    def transition_times_s(self, duration_s: float) -> np.ndarray:
+        """Start times of the transitions within [0, duration_s)."""
+        half = 0.5 / self.frequency_hz
+        return np.arange(0.0, duration_s, half)
+
+    def describe(self) -> dict:
+        return {
+            "kind": self.kind,
+            "frequency_hz": self.frequency_hz,
+            "hip_mean_rad": self.hip_mean_rad,
+            "hip_amplitude_rad": self.hip_amplitude_rad,
+            "knee_mean_rad": self.knee_mean_rad,
+            "knee_amplitude_rad": self.knee_amplitude_rad,
+            "transition_s": self.transition_s,
+            "transition_shape": "minimum_jerk_quintic",
+        }

@@ -1,0 +1,297 @@
+"""The paper's section 5 on the simulator, for every controller: table, figures, verdicts.
+
+Tests (the paper's, plus one it could not run):
+
+* sine at 0.05, 0.1, 0.5 and 1 Hz (hip 1.57 +- 0.4 rad, knee 0.4 +- 0.4 rad), two periods or 10 s;
+* square at 0.5 Hz, minimum-jerk transitions, time to reach the input;
+* the shipped walk replayed at a 2 s cycle (the paper's worst case), with its ankle path;
+* ``mismatch``: the 0.5 Hz sine on a rig the controllers do not know (0.5 kg more on the shank,
+  a shoe, say, and 10 N of PAM hysteresis) -- where feedback has to earn its keep;
+* ``stiff mismatch``: the same with a co-contraction force of 250 N instead of 60 N. A stiffer
+  leg resists what the model does not know, but the paper's split (agonist at C/l + R) then asks
+  more of a muscle than it can pull, so the paper's controller must refuse the session; the
+  allocation shares the load across all six muscles and can run it.
+
+Controllers: paper, allocation, feedback, each without and with lag compensation. Every run is a
+normal session (log.csv + meta.json under ``<out>/sessions``); the table (``validation.md``,
+``validation.json``) and the figures (``figures/<controller>/*.png``, the paper's style: input
+red dashed, measured blue) are made from them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.kinematics import ankle_path_m
+from controller.logs import read_log
+from controller.params import OrthosisParams, load_params
+from controller.session import SessionConfig, SessionError, TrajectorySpec, run_session
+
+CONTROLLER_VARIANTS: tuple[tuple[str, bool], ...] = (
+    ("paper", False), ("paper", True), ("allocation", False), ("allocation", True),
+    ("feedback", False), ("feedback", True),
+)
+MISMATCH_EFFECTS = ["extra_mass:shank=0.5", "hysteresis=10"]
+
+
+@dataclass(frozen=True)
+class Test:
+    key: str
+    title: str
+    spec: TrajectorySpec
+    duration_s: float
+    effects: tuple[str, ...] = ()
+    base_force_n: float | None = None
+
+
+def paper_tests() -> list[Test]:
+    tests = []
+    for f in (0.05, 0.1, 0.5, 1.0):
+        tests.append(Test(f"sine_{f:g}hz", f"sine {f:g} Hz", TrajectorySpec(kind="sine", frequency_hz=f),
+                          max(2.0 / f, 10.0)))
+    tests.append(Test("square_0.5hz", "square 0.5 Hz", TrajectorySpec(kind="square", frequency_hz=0.5), 10.0))
+    tests.append(Test("walk_2s", "walk, 2 s cycle", TrajectorySpec(kind="recorded", period_s=2.0), 10.0))
+    tests.append(Test("mismatch_0.5hz", "sine 0.5 Hz, unmodelled rig", TrajectorySpec(kind="sine", frequency_hz=0.5),
+                      10.0, tuple(MISMATCH_EFFECTS)))
+    tests.append(Test("stiff_mismatch_0.5hz", "same, co-contraction 250 N", TrajectorySpec(kind="sine", frequency_hz=0.5),
+                      10.0, tuple(MISMATCH_EFFECTS), base_force_n=250.0))
+    return tests
+
+
+def variant_name(controller: str, lag: bool) -> str:
+    return f"{controller}+lag" if lag else controller
+
+
+def _run_one(args: tuple) -> dict:
+    test, controller, lag, out_dir, params_file, seed = args
+    cfg = SessionConfig(trajectory=test.spec, controller=controller, lag_compensation=lag,
+                        duration_s=test.duration_s, seed=seed, effects=list(test.effects),
+                        base_force_n=test.base_force_n,
+                        params_file=params_file, name=f"{test.key}-{variant_name(controller, lag)}")
+    try:
+        result = run_session(cfg, out_dir)
+    except SessionError as error:
+        return {"test": test.key, "title": test.title, "controller": variant_name(controller, lag),
+                "ended": "refused", "reason": str(error)}
+    row = {
+        "test": test.key,
+        "title": test.title,
+        "controller": variant_name(controller, lag),
+        "ended": result.loop.ended,
+        "reason": result.loop.reason,
+        "session": str(result.folder),
+        **(result.metrics.as_dict() if result.metrics else {}),
+    }
+    if "time_to_reach_s" in result.extra_metrics:
+        row["time_to_reach_s"] = result.extra_metrics["time_to_reach_s"]["mean"]
+    arrays = result.arrays
+    row["amplitude_ratio_hip"] = float(np.ptp(arrays["hip_rad"]) / max(np.ptp(arrays["hip_ref_rad"]), 1e-12))
+    row["amplitude_ratio_knee"] = float(np.ptp(arrays["knee_rad"]) / max(np.ptp(arrays["knee_ref_rad"]), 1e-12))
+    return row
+
+
+def run_validation(out_dir: str | Path, params_file: str | None = None, seed: int = 0, workers: int | None = None,
+                   tests: list[Test] | None = None, variants=CONTROLLER_VARIANTS, figures: bool = True) -> dict:
+    """Run the suite; write validation.md, validation.json and figures; return the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sessions = out / "sessions"
+    params = load_params(params_file)  # fail early, with the parameter file's own message
+    tests = tests if tests is not None else paper_tests()
+    jobs = [(t, c, lag, str(sessions), params_file, seed) for t in tests for c, lag in variants]
+    started = time.perf_counter()
+    workers = workers if workers is not None else max(1, min(len(jobs), os.cpu_count() or 1))
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            rows = list(pool.map(_run_one, jobs))
+    else:
+        rows = [_run_one(j) for j in jobs]
+    elapsed = time.perf_counter() - started
+    verdicts = paper_verdicts(rows, params)
+    summary = {
+        "tests": [{"key": t.key, "title": t.title, "duration_s": t.duration_s, "effects": list(t.effects),
+                   "base_force_n": t.base_force_n, "trajectory": t.spec.model_dump(mode="json")} for t in tests],
+        "controllers": [variant_name(c, lag) for c, lag in variants],
+        "rows": rows,
+        "verdicts": verdicts,
+        "simulation_wall_s": elapsed,
+        "simulated_s": sum(t.duration_s for t in tests) * len(variants),
+    }
+    (out / "validation.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    (out / "validation.md").write_text(markdown_report(summary), encoding="utf-8")
+    if figures:
+        make_figures(summary, out / "figures", params)
+    return summary
+
+
+def _row(rows: list[dict], test: str, controller: str) -> dict | None:
+    return next((r for r in rows if r["test"] == test and r["controller"] == controller), None)
+
+
+def paper_verdicts(rows: list[dict], params: OrthosisParams) -> list[dict]:
+    """Where the simulated paper controller agrees with the paper's statements (section 5)."""
+    out = []
+    tau = params.pneumatics.time_constant_s
+    r = _row(rows, "sine_1hz", "paper")
+    if r:
+        delay = max(r["delay_hip_s"], r["delay_knee_s"])
+        amp = min(r["amplitude_ratio_hip"], r["amplitude_ratio_knee"])
+        ok = 0.5 * tau <= delay <= 2.0 * tau and amp >= 0.9
+        out.append({"statement": "at 1 Hz the orthosis follows with a delay but reaches the sine's minima and maxima",
+                    "measured": f"delay hip {r['delay_hip_s']:.3f} s, knee {r['delay_knee_s']:.3f} s "
+                                f"(regulator lag {tau} s); amplitude {100 * amp:.0f} % of the input",
+                    "criterion": "delay within 0.5..2 x the regulator lag, amplitude >= 90 %", "agrees": ok})
+    r = _row(rows, "square_0.5hz", "paper")
+    if r and "time_to_reach_s" in r:
+        reach = r["time_to_reach_s"]
+        ok = math.isfinite(reach) and 0.05 <= reach <= 0.2
+        out.append({"statement": "square 0.5 Hz: mean time to reach the input 0.1 s",
+                    "measured": f"{reach:.3f} s after the shaped input reaches 90 % of its step",
+                    "criterion": "within a factor 2 of 0.1 s", "agrees": ok})
+    r = _row(rows, "walk_2s", "paper")
+    if r:
+        ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= math.radians(3.0) and r["ankle_rmse_m"] <= 0.02
+        out.append({"statement": "the recorded walk (2 s cycle) is followed with good accuracy, and so is the ankle path",
+                    "measured": f"RMSE hip {math.degrees(r['rmse_hip_rad']):.2f} deg, knee "
+                                f"{math.degrees(r['rmse_knee_rad']):.2f} deg; ankle path RMSE {1000 * r['ankle_rmse_m']:.1f} mm",
+                    "criterion": "joint RMSE <= 3 deg and ankle path RMSE <= 20 mm", "agrees": ok})
+    r = _row(rows, "sine_0.1hz", "paper")
+    if r:
+        ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= 0.02
+        out.append({"statement": "(project requirement) paper controller at 0.1 Hz within 0.02 rad RMSE per joint",
+                    "measured": f"hip {r['rmse_hip_rad']:.4f} rad, knee {r['rmse_knee_rad']:.4f} rad",
+                    "criterion": "<= 0.02 rad", "agrees": ok})
+    return out
+
+
+def markdown_report(summary: dict) -> str:
+    rows = summary["rows"]
+    controllers = summary["controllers"]
+    lines = ["# Validation: the paper's section 5 on the simulator", "",
+             f"{len(rows)} sessions, {summary['simulated_s']:.0f} s simulated in {summary['simulation_wall_s']:.1f} s.", ""]
+    lines += ["## Agreement with the paper", ""]
+    for v in summary["verdicts"]:
+        lines.append(f"- **{'agrees' if v['agrees'] else 'DIFFERS'}**: {v['statement']}. Measured: {v['measured']} "
+                     f"(criterion: {v['criterion']}).")
+    lines += ["", "## Worst joint RMSE [mrad] by test and controller", "",
+              "| test | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
+    for t in summary["tests"]:
+        cells = []
+        best = min((max(r["rmse_hip_rad"], r["rmse_knee_rad"]) for r in rows
+                    if r["test"] == t["key"] and "rmse_hip_rad" in r), default=math.nan)
+        for c in controllers:
+            r = _row(rows, t["key"], c)
+            if r is None or "rmse_hip_rad" not in r:
+                cells.append(r["ended"] if r else "-")
+                continue
+            v = max(r["rmse_hip_rad"], r["rmse_knee_rad"])
+            cell = f"{1000 * v:.1f}"
+            if r["ended"] != "completed":
+                cell += f" ({r['ended']})"
+            cells.append(f"**{cell}**" if v == best else cell)
+        lines.append(f"| {t['title']} | " + " | ".join(cells) + " |")
+    lines += ["", "## All metrics", "",
+              "| test | controller | RMSE hip [mrad] | RMSE knee [mrad] | delay hip [ms] | delay knee [ms] | "
+              "ankle RMSE [mm] | saturated [%] | reach [ms] | ended |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "rmse_hip_rad" not in r:
+            lines.append(f"| {r['title']} | {r['controller']} | - | - | - | - | - | - | - | {r['ended']} |")
+            continue
+        reach = r.get("time_to_reach_s")
+        lines.append(
+            f"| {r['title']} | {r['controller']} | {1000 * r['rmse_hip_rad']:.1f} | {1000 * r['rmse_knee_rad']:.1f} | "
+            f"{1000 * r['delay_hip_s']:.0f} | {1000 * r['delay_knee_s']:.0f} | {1000 * r['ankle_rmse_m']:.1f} | "
+            f"{100 * r['saturation_fraction']:.1f} | {'-' if reach is None else f'{1000 * reach:.0f}'} | {r['ended']} |")
+    lines += ["", "Metrics skip the first second (start-up). Delay: cross-correlation, positive = measured lags. "
+              "Reach: time from the shaped square input reaching 90 % of its step to the measured angle reaching it. "
+              "Saturated: share of control periods in which some muscle could not deliver the wanted force.", ""]
+    return "\n".join(lines)
+
+
+def make_figures(summary: dict, folder: Path, params: OrthosisParams) -> None:
+    """The paper's figures for every controller: input red dashed, measured blue."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = summary["rows"]
+    links = params.links
+    for controller in summary["controllers"]:
+        out = folder / controller.replace("+", "_")
+        out.mkdir(parents=True, exist_ok=True)
+        mine = {r["test"]: r for r in rows if r["controller"] == controller}
+        sines = [k for k in mine if k.startswith("sine_") and "session" in mine[k]]
+        if sines:
+            fig, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
+            for ax, key, letter in zip(axes.ravel(), sines, "abcd"):
+                _plot_joints(ax, read_log(mine[key]["session"]), mine[key]["title"], letter)
+            fig.suptitle(f"Sine trajectories, {controller} controller")
+            fig.tight_layout()
+            fig.savefig(out / "sine.png", dpi=110)
+            plt.close(fig)
+        for key, name in (("square_0.5hz", "square"), ("walk_2s", "walk"), ("mismatch_0.5hz", "mismatch"),
+                          ("stiff_mismatch_0.5hz", "stiff_mismatch")):
+            if key in mine and "session" in mine[key]:
+                fig, ax = plt.subplots(figsize=(9, 4.5))
+                _plot_joints(ax, read_log(mine[key]["session"]), f"{mine[key]['title']}, {controller}", None)
+                fig.tight_layout()
+                fig.savefig(out / f"{name}.png", dpi=110)
+                plt.close(fig)
+        if "walk_2s" in mine and "session" in mine["walk_2s"]:
+            log = read_log(mine["walk_2s"]["session"])
+            keep = log.time_s >= 1.0
+            ref = ankle_path_m(links, log["hip_ref_rad"][keep], log["knee_ref_rad"][keep])
+            meas = ankle_path_m(links, log["hip_rad"][keep], log["knee_rad"][keep])
+            fig, ax = plt.subplots(figsize=(6, 5))
+            ax.plot(ref[:, 0], ref[:, 1], "r--", label="input")
+            ax.plot(meas[:, 0], meas[:, 1], "b-", lw=1, label="measured")
+            ax.set_xlabel("x (forward) [m]")
+            ax.set_ylabel("y (up) [m]")
+            ax.set_aspect("equal")
+            ax.set_title(f"Ankle path, walk at 2 s cycle, {controller}")
+            ax.legend()
+            fig.tight_layout()
+            fig.savefig(out / "ankle.png", dpi=110)
+            plt.close(fig)
+    # One overview: worst joint RMSE per test and controller.
+    tests = summary["tests"]
+    controllers = summary["controllers"]
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    width = 0.8 / len(controllers)
+    for j, c in enumerate(controllers):
+        vals = []
+        for t in tests:
+            r = _row(rows, t["key"], c)
+            vals.append(1000 * max(r["rmse_hip_rad"], r["rmse_knee_rad"]) if r and "rmse_hip_rad" in r else np.nan)
+        ax.bar(np.arange(len(tests)) + j * width, vals, width, label=c)
+    ax.set_xticks(np.arange(len(tests)) + 0.4 - width / 2, [t["title"] for t in tests], rotation=15)
+    ax.set_ylabel("worst joint RMSE [mrad]")
+    ax.set_yscale("log")
+    ax.legend(ncol=3, fontsize=8)
+    fig.tight_layout()
+    folder.mkdir(parents=True, exist_ok=True)
+    fig.savefig(folder / "rmse_by_controller.png", dpi=110)
+    plt.close(fig)
+
+
+def _plot_joints(ax, log, title: str, letter: str | None) -> None:
+    t = log.time_s
+    ax.plot(t, log["hip_ref_rad"], "r--", lw=1.2, label="input")
+    ax.plot(t, log["hip_rad"], "b-", lw=0.9, label="measured")
+    ax.plot(t, log["knee_ref_rad"], "r--", lw=1.2)
+    ax.plot(t, log["knee_rad"], "b-", lw=0.9)
+    ax.text(0.01, 0.97, "hip", transform=ax.transAxes, va="top", fontsize=8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("angle [rad] (hip th1 above, knee th2 below)")
+    ax.set_title(f"({letter}) {title}" if letter else title, fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)

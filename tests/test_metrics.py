@@ -1,0 +1,54 @@
+"""Tracking metrics on signals whose answers are known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.metrics import delay_s, time_to_reach_s, tracking_metrics
+
+DT = 0.005
+
+
+@pytest.mark.parametrize("shift_s", [0.0, 0.013, 0.05, 0.1, -0.02])
+def test_delay_of_a_shifted_sine_is_the_shift(shift_s):
+    t = np.arange(0, 10, DT)
+    ref = np.sin(2 * np.pi * 1.0 * t)
+    meas = np.sin(2 * np.pi * 1.0 * (t - shift_s))
+    # Parabolic refinement: sub-sample accuracy, well under a tenth of the 5 ms sample.
+    assert delay_s(ref, meas, DT, max_lag_s=0.5) == pytest.approx(shift_s, abs=0.5e-3)
+
+
+def test_rmse_and_ankle_error_of_a_constant_offset(params):
+    t = np.arange(0, 5, DT)
+    hip_ref = 1.57 + 0.4 * np.sin(t)
+    knee_ref = 0.4 + 0.4 * np.sin(t)
+    m = tracking_metrics(t, hip_ref, knee_ref, hip_ref + 0.01, knee_ref - 0.02, params.links, settle_s=1.0)
+    assert m.rmse_hip_rad == pytest.approx(0.01) and m.rmse_knee_rad == pytest.approx(0.02)
+    assert m.delay_hip_s == pytest.approx(0.0, abs=1e-9)
+    # A rotation of the whole leg by 0.01 rad moves the ankle by about 0.01 * |ankle| (0.5 .. 0.77 m).
+    assert 0.001 < m.ankle_rmse_m < 0.03
+    same = tracking_metrics(t, hip_ref, knee_ref, hip_ref, knee_ref, params.links)
+    assert same.rmse_hip_rad == 0.0 and same.ankle_rmse_m == 0.0 and same.saturation_s == 0.0
+
+
+def test_saturation_time_counts_flagged_periods(params):
+    t = np.arange(0, 3, DT)
+    mask = np.zeros_like(t)
+    mask[(t >= 1.5) & (t < 2.0)] = 4
+    m = tracking_metrics(t, t * 0, t * 0, t * 0, t * 0, params.links, saturation_mask=mask, settle_s=1.0)
+    assert m.saturation_s == pytest.approx(0.5, abs=DT)
+
+
+def test_time_to_reach_a_step_is_the_measured_lag():
+    t = np.arange(0, 4, 0.001)
+    ref = np.where((t % 2) < 1, 1.0, 0.0)  # steps at 0, 1, 2, 3 s with instant transitions
+    lag = 0.08
+    meas = np.interp(t - lag, t, ref, left=0.0)
+    starts = np.array([1.0, 2.0, 3.0])
+    reach = time_to_reach_s(t, ref, meas, starts, transition_s=0.001, hold_s=0.9)
+    assert len(reach) == 3 and all(r == pytest.approx(lag, abs=0.002) for r in reach)
+    never = time_to_reach_s(t, ref, np.zeros_like(t) + 0.5, np.array([2.0]), 0.001, 0.9)
+    assert math.isnan(never[0])
