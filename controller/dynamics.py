@@ -22,7 +22,7 @@ muscle torques are the plant's business (controller/plant.py), not the rigid bod
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -138,14 +138,7 @@ class LegDynamics:
         return kinetic, potential
 
     def with_point_masses(self, thigh_extra_kg: float = 0.0, shank_extra_kg: float = 0.0) -> "LegDynamics":
-        """The same leg with point masses added at the segments' centres of mass."""
-        return LegDynamics(
-            thigh_mass_kg=self.thigh_mass_kg + thigh_extra_kg,
-            shank_mass_kg=self.shank_mass_kg + shank_extra_kg,
-            thigh_inertia_kgm2=self.thigh_inertia_kgm2,
-            shank_inertia_kgm2=self.shank_inertia_kgm2,
-            thigh_com_m=self.thigh_com_m,
-            shank_com_m=self.shank_com_m,
-            thigh_length_m=self.thigh_length_m,
-            gravity_mps2=self.gravity_mps2,
-        )
+        """The same leg with point masses added at the segments' centres of mass (the inertias
+        about the centres of mass are unchanged: a point mass there adds none)."""
+        return replace(self, thigh_mass_kg=self.thigh_mass_kg + thigh_extra_kg,
+                       shank_mass_kg=self.shank_mass_kg + shank_extra_kg)

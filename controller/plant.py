@@ -13,7 +13,9 @@ regulator output pressures. Per integration step of ``1 / plant_rate_hz`` (>= 1 
 4. Rigid body: forward dynamics of controller/dynamics.py (extra point masses included),
    integrated by the midpoint rule (default) or classic RK4, pressures held over the step.
 5. Hard end stops: a joint reaching a stop stays there and loses its velocity into the stop
-   (a perfectly inelastic contact).
+   (a perfectly inelastic contact). The stop's reaction acts on that joint alone: while a joint
+   rests on its stop the other moves as the leg with that joint locked, and at an impact the
+   other joint keeps its generalized momentum (energy is only lost).
 
 Sensors read th + offset + Gaussian noise (seeded).
 

@@ -79,11 +79,39 @@ def _check_finite(name: str, value: float) -> float:
     return float(value)
 
 
-class SineTrajectory(Trajectory):
-    """q_j(t) = mean_j + amplitude_j sin(2 pi f t + phase_j), exact derivatives.
+class _PeriodicAboutMean(Trajectory):
+    """Both joints oscillating about a mean posture at one frequency (the paper's tests).
 
     Defaults are the paper's section 5: hip 1.57 +- 0.4 rad, knee 0.4 +- 0.4 rad.
     """
+
+    def __init__(self, frequency_hz: float, hip_mean_rad: float, hip_amplitude_rad: float,
+                 knee_mean_rad: float, knee_amplitude_rad: float) -> None:
+        self.frequency_hz = _check_positive("frequency_hz", frequency_hz)
+        self.hip_mean_rad = _check_finite("hip_mean_rad", hip_mean_rad)
+        self.knee_mean_rad = _check_finite("knee_mean_rad", knee_mean_rad)
+        self.hip_amplitude_rad = _check_finite("hip_amplitude_rad", hip_amplitude_rad)
+        self.knee_amplitude_rad = _check_finite("knee_amplitude_rad", knee_amplitude_rad)
+        if self.hip_amplitude_rad < 0 or self.knee_amplitude_rad < 0:
+            raise TrajectoryError("amplitudes must not be negative")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.frequency_hz
+
+    def describe(self) -> dict:
+        return {
+            "kind": self.kind,
+            "frequency_hz": self.frequency_hz,
+            "hip_mean_rad": self.hip_mean_rad,
+            "hip_amplitude_rad": self.hip_amplitude_rad,
+            "knee_mean_rad": self.knee_mean_rad,
+            "knee_amplitude_rad": self.knee_amplitude_rad,
+        }
+
+
+class SineTrajectory(_PeriodicAboutMean):
+    """q_j(t) = mean_j + amplitude_j sin(2 pi f t + phase_j), exact derivatives."""
 
     kind = "sine"
 
@@ -97,20 +125,10 @@ class SineTrajectory(Trajectory):
         hip_phase_rad: float = 0.0,
         knee_phase_rad: float = 0.0,
     ) -> None:
-        self.frequency_hz = _check_positive("frequency_hz", frequency_hz)
-        self.hip_mean_rad = _check_finite("hip_mean_rad", hip_mean_rad)
-        self.knee_mean_rad = _check_finite("knee_mean_rad", knee_mean_rad)
-        self.hip_amplitude_rad = _check_finite("hip_amplitude_rad", hip_amplitude_rad)
-        self.knee_amplitude_rad = _check_finite("knee_amplitude_rad", knee_amplitude_rad)
-        if self.hip_amplitude_rad < 0 or self.knee_amplitude_rad < 0:
-            raise TrajectoryError("amplitudes must not be negative (use a phase of pi to invert)")
+        super().__init__(frequency_hz, hip_mean_rad, hip_amplitude_rad, knee_mean_rad, knee_amplitude_rad)
         self.hip_phase_rad = _check_finite("hip_phase_rad", hip_phase_rad)
         self.knee_phase_rad = _check_finite("knee_phase_rad", knee_phase_rad)
         self._w = 2.0 * math.pi * self.frequency_hz
-
-    @property
-    def period_s(self) -> float:
-        return 1.0 / self.frequency_hz
 
     def sample(self, t_s: float) -> RefSample:
         w = self._w
@@ -142,16 +160,7 @@ class SineTrajectory(Trajectory):
         )
 
     def describe(self) -> dict:
-        return {
-            "kind": self.kind,
-            "frequency_hz": self.frequency_hz,
-            "hip_mean_rad": self.hip_mean_rad,
-            "hip_amplitude_rad": self.hip_amplitude_rad,
-            "knee_mean_rad": self.knee_mean_rad,
-            "knee_amplitude_rad": self.knee_amplitude_rad,
-            "hip_phase_rad": self.hip_phase_rad,
-            "knee_phase_rad": self.knee_phase_rad,
-        }
+        return {**super().describe(), "hip_phase_rad": self.hip_phase_rad, "knee_phase_rad": self.knee_phase_rad}
 
 
 def _min_jerk(tau):
@@ -163,7 +172,7 @@ def _min_jerk(tau):
     return s, ds, dds
 
 
-class SquareTrajectory(Trajectory):
+class SquareTrajectory(_PeriodicAboutMean):
     """Square wave between mean - amplitude and mean + amplitude with shaped transitions.
 
     Each half period starts with a minimum-jerk transition (the quintic 10 s^3 - 15 s^4 + 6 s^5)
@@ -184,23 +193,13 @@ class SquareTrajectory(Trajectory):
         knee_amplitude_rad: float = 0.4,
         transition_s: float = 0.5,
     ) -> None:
-        self.frequency_hz = _check_positive("frequency_hz", frequency_hz)
-        self.hip_mean_rad = _check_finite("hip_mean_rad", hip_mean_rad)
-        self.knee_mean_rad = _check_finite("knee_mean_rad", knee_mean_rad)
-        self.hip_amplitude_rad = _check_finite("hip_amplitude_rad", hip_amplitude_rad)
-        self.knee_amplitude_rad = _check_finite("knee_amplitude_rad", knee_amplitude_rad)
-        if self.hip_amplitude_rad < 0 or self.knee_amplitude_rad < 0:
-            raise TrajectoryError("amplitudes must not be negative")
+        super().__init__(frequency_hz, hip_mean_rad, hip_amplitude_rad, knee_mean_rad, knee_amplitude_rad)
         self.transition_s = _check_positive("transition_s", transition_s)
         if self.transition_s > 0.5 / self.frequency_hz:
             raise TrajectoryError(
                 f"transition_s = {self.transition_s} s does not fit in half a period "
                 f"({0.5 / self.frequency_hz:.3f} s at {self.frequency_hz} Hz)"
             )
-
-    @property
-    def period_s(self) -> float:
-        return 1.0 / self.frequency_hz
 
     def _level(self, t_s):
         """Normalized level in [-1, 1] and its first and second time derivatives."""
@@ -254,13 +253,4 @@ class SquareTrajectory(Trajectory):
         return np.arange(0.0, duration_s, half)
 
     def describe(self) -> dict:
-        return {
-            "kind": self.kind,
-            "frequency_hz": self.frequency_hz,
-            "hip_mean_rad": self.hip_mean_rad,
-            "hip_amplitude_rad": self.hip_amplitude_rad,
-            "knee_mean_rad": self.knee_mean_rad,
-            "knee_amplitude_rad": self.knee_amplitude_rad,
-            "transition_s": self.transition_s,
-            "transition_shape": "minimum_jerk_quintic",
-        }
+        return {**super().describe(), "transition_s": self.transition_s, "transition_shape": "minimum_jerk_quintic"}
