@@ -153,7 +153,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if m is not None:
         print(f"RMSE      hip {m.rmse_hip_rad:.4f} rad   knee {m.rmse_knee_rad:.4f} rad   (after {config.settle_s:g} s)")
         print(f"delay     hip {m.delay_hip_s * 1000:.0f} ms   knee {m.delay_knee_s * 1000:.0f} ms   (cross-correlation)")
-        print(f"ankle     path RMSE {m.ankle_rmse_m * 1000:.1f} mm   max {m.ankle_max_m * 1000:.1f} mm")
+        print(f"ankle     error RMSE {m.ankle_rmse_m * 1000:.1f} mm   max {m.ankle_max_m * 1000:.1f} mm   "
+              f"deviation from the input path {m.ankle_path_deviation_m * 1000:.1f} mm")
         print(f"saturated {m.saturation_s:.2f} s ({100 * m.saturation_fraction:.1f} % of the time)")
     reach = result.extra_metrics.get("time_to_reach_s")
     if reach:

@@ -26,8 +26,9 @@ class TrackingMetrics:
     max_error_knee_rad: float
     delay_hip_s: float
     delay_knee_s: float
-    ankle_rmse_m: float
+    ankle_rmse_m: float  # ankle vs the reference ankle at the same time
     ankle_max_m: float
+    ankle_path_deviation_m: float  # RMS distance to the nearest point of the reference path (shape)
     saturation_s: float
     saturation_fraction: float
     samples: int
@@ -67,6 +68,23 @@ def delay_s(reference: np.ndarray, measured: np.ndarray, period_s: float, max_la
     return float((lags[j] + shift) * period_s)
 
 
+def path_deviation_m(reference_path: np.ndarray, path: np.ndarray) -> float:
+    """RMS distance from each point of ``path`` to the nearest point of ``reference_path``.
+
+    How well the *shape* of a path is followed, whatever the timing (the paper's ankle figure):
+    a path traced exactly but late has zero deviation and a large time-aligned error. The
+    reference is densified by linear interpolation so that its sampling does not count as error.
+    """
+    from scipy.spatial import cKDTree
+
+    ref = np.asarray(reference_path, dtype=float)
+    if len(ref) > 1:
+        fine = np.linspace(0.0, len(ref) - 1.0, 8 * (len(ref) - 1) + 1)
+        ref = np.stack([np.interp(fine, np.arange(len(ref)), ref[:, k]) for k in range(ref.shape[1])], axis=1)
+    distance, _ = cKDTree(ref).query(np.asarray(path, dtype=float))
+    return float(np.sqrt(np.mean(distance**2)))
+
+
 def tracking_metrics(
     time_s: np.ndarray,
     hip_ref_rad: np.ndarray,
@@ -88,6 +106,7 @@ def tracking_metrics(
     ref_path = ankle_path_m(links, np.asarray(hip_ref_rad)[keep], np.asarray(knee_ref_rad)[keep])
     path = ankle_path_m(links, np.asarray(hip_rad)[keep], np.asarray(knee_rad)[keep])
     dist = np.linalg.norm(path - ref_path, axis=1)
+    deviation = path_deviation_m(ref_path, path)
     if saturation_mask is not None:
         sat = np.asarray(saturation_mask)[keep] != 0
         sat_fraction = float(np.mean(sat))
@@ -103,6 +122,7 @@ def tracking_metrics(
         delay_knee_s=delay_s(np.asarray(knee_ref_rad)[keep], np.asarray(knee_rad)[keep], period_s, max_lag_s),
         ankle_rmse_m=float(np.sqrt(np.mean(dist**2))),
         ankle_max_m=float(np.max(dist)),
+        ankle_path_deviation_m=deviation,
         saturation_s=sat_s,
         saturation_fraction=sat_fraction,
         samples=int(np.count_nonzero(keep)),

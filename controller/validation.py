@@ -158,11 +158,17 @@ def paper_verdicts(rows: list[dict], params: OrthosisParams) -> list[dict]:
                     "criterion": "within a factor 2 of 0.1 s", "agrees": ok})
     r = _row(rows, "walk_2s", "paper")
     if r:
-        ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= math.radians(3.0) and r["ankle_rmse_m"] <= 0.02
-        out.append({"statement": "the recorded walk (2 s cycle) is followed with good accuracy, and so is the ankle path",
+        ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= math.radians(3.0)
+        out.append({"statement": "the recorded walk (2 s cycle) is followed with good accuracy",
                     "measured": f"RMSE hip {math.degrees(r['rmse_hip_rad']):.2f} deg, knee "
-                                f"{math.degrees(r['rmse_knee_rad']):.2f} deg; ankle path RMSE {1000 * r['ankle_rmse_m']:.1f} mm",
-                    "criterion": "joint RMSE <= 3 deg and ankle path RMSE <= 20 mm", "agrees": ok})
+                                f"{math.degrees(r['rmse_knee_rad']):.2f} deg (delay hip "
+                                f"{1000 * r['delay_hip_s']:.0f} ms, knee {1000 * r['delay_knee_s']:.0f} ms)",
+                    "criterion": "joint RMSE <= 3 deg", "agrees": ok})
+        ok = r["ankle_path_deviation_m"] <= 0.01
+        out.append({"statement": "the ankle path of the walk is well followed",
+                    "measured": f"path deviation {1000 * r['ankle_path_deviation_m']:.1f} mm RMS from the input path "
+                                f"(time-aligned error {1000 * r['ankle_rmse_m']:.1f} mm)",
+                    "criterion": "RMS distance to the input path <= 10 mm", "agrees": ok})
     r = _row(rows, "sine_0.1hz", "paper")
     if r:
         ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= 0.02
@@ -200,19 +206,22 @@ def markdown_report(summary: dict) -> str:
         lines.append(f"| {t['title']} | " + " | ".join(cells) + " |")
     lines += ["", "## All metrics", "",
               "| test | controller | RMSE hip [mrad] | RMSE knee [mrad] | delay hip [ms] | delay knee [ms] | "
-              "ankle RMSE [mm] | saturated [%] | reach [ms] | ended |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "ankle RMSE [mm] | ankle path dev. [mm] | saturated [%] | reach [ms] | ended |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "rmse_hip_rad" not in r:
-            lines.append(f"| {r['title']} | {r['controller']} | - | - | - | - | - | - | - | {r['ended']} |")
+            lines.append(f"| {r['title']} | {r['controller']} | - | - | - | - | - | - | - | - | {r['ended']} |")
             continue
         reach = r.get("time_to_reach_s")
         lines.append(
             f"| {r['title']} | {r['controller']} | {1000 * r['rmse_hip_rad']:.1f} | {1000 * r['rmse_knee_rad']:.1f} | "
             f"{1000 * r['delay_hip_s']:.0f} | {1000 * r['delay_knee_s']:.0f} | {1000 * r['ankle_rmse_m']:.1f} | "
+            f"{1000 * r['ankle_path_deviation_m']:.1f} | "
             f"{100 * r['saturation_fraction']:.1f} | {'-' if reach is None else f'{1000 * reach:.0f}'} | {r['ended']} |")
     lines += ["", "Metrics skip the first second (start-up). Delay: cross-correlation, positive = measured lags. "
               "Reach: time from the shaped square input reaching 90 % of its step to the measured angle reaching it. "
+              "Ankle path deviation: RMS distance from the ankle to the nearest point of the input's ankle path "
+              "(the path's shape, whatever the timing). "
               "Saturated: share of control periods in which some muscle could not deliver the wanted force.", ""]
     return "\n".join(lines)
 
@@ -252,7 +261,7 @@ def make_figures(summary: dict, folder: Path, params: OrthosisParams) -> None:
             keep = log.time_s >= 1.0
             ref = ankle_path_m(links, log["hip_ref_rad"][keep], log["knee_ref_rad"][keep])
             meas = ankle_path_m(links, log["hip_rad"][keep], log["knee_rad"][keep])
-            fig, ax = plt.subplots(figsize=(6, 5))
+            fig, ax = plt.subplots(figsize=(8, 4))
             ax.plot(ref[:, 0], ref[:, 1], "r--", label="input")
             ax.plot(meas[:, 0], meas[:, 1], "b-", lw=1, label="measured")
             ax.set_xlabel("x (forward) [m]")

@@ -52,3 +52,18 @@ def test_time_to_reach_a_step_is_the_measured_lag():
     assert len(reach) == 3 and all(r == pytest.approx(lag, abs=0.002) for r in reach)
     never = time_to_reach_s(t, ref, np.zeros_like(t) + 0.5, np.array([2.0]), 0.001, 0.9)
     assert math.isnan(never[0])
+
+
+def test_path_deviation_ignores_timing_but_not_shape(params):
+    from controller.kinematics import ankle_path_m
+    from controller.metrics import path_deviation_m
+
+    t = np.arange(0, 4, DT)
+    hip = 1.57 + 0.3 * np.sin(np.pi * t)
+    knee = 0.5 + 0.4 * np.sin(np.pi * t + 0.5)
+    ref = ankle_path_m(params.links, hip, knee)
+    late = ankle_path_m(params.links, np.roll(hip, 20), np.roll(knee, 20))  # the same path, 0.1 s late
+    assert path_deviation_m(ref, late) < 1e-4
+    assert np.sqrt(np.mean(np.sum((late - ref) ** 2, axis=1))) > 0.02  # time-aligned error is large
+    shifted = ref + np.array([0.0, 0.01])  # the whole path 10 mm higher
+    assert 0.003 < path_deviation_m(ref, shifted) <= 0.01 + 1e-12
