@@ -97,25 +97,33 @@ class PamModel:
         return 2.0 * (a4 + a7 * y) * pressure_mpa + (a2 + y * (a5 + y * a8))
 
     # --------------------------------------------------------------- branch limits
+    def _branch(self, a: float, b: float) -> tuple[float, float]:
+        lo, hi = self.pressure_min_mpa, self.pressure_max_mpa
+        if a > 0.0:  # convex: rising above the vertex
+            v = -b / (2.0 * a)
+            return (lo if v < lo else (hi if v > hi else v)), hi
+        if a < 0.0:  # concave: rising below the vertex
+            v = -b / (2.0 * a)
+            return lo, (lo if v < lo else (hi if v > hi else v))
+        return (lo, hi) if b >= 0.0 else (lo, lo)
+
     def physical_branch_mpa(self, contraction: float) -> tuple[float, float]:
         """Pressure interval within the commanded range on which force rises with pressure."""
         _, a2, _, a4, a5, _, a7, a8, _ = self.coefficients
-        lo, hi = self.pressure_min_mpa, self.pressure_max_mpa
         y = contraction
-        a = a4 + a7 * y
-        b = a2 + y * (a5 + y * a8)
-        if a > 0.0:  # convex: rising above the vertex
-            v = -b / (2.0 * a)
-            return (min(max(v, lo), hi), hi)
-        if a < 0.0:  # concave: rising below the vertex
-            v = -b / (2.0 * a)
-            return (lo, min(max(v, lo), hi))
-        return (lo, hi) if b >= 0.0 else (lo, lo)
+        return self._branch(a4 + a7 * y, a2 + y * (a5 + y * a8))
 
     def force_bounds_n(self, contraction: float) -> tuple[float, float]:
         """Least and greatest force [N] the muscle can give at a contraction (physical branch)."""
-        xs, xe = self.physical_branch_mpa(contraction)
-        return self.force_n(xs, contraction), self.force_n(xe, contraction)
+        a1, a2, a3, a4, a5, a6, a7, a8, a9 = self.coefficients
+        y = contraction
+        a = a4 + a7 * y
+        b = a2 + y * (a5 + y * a8)
+        c = a1 + y * (a3 + y * (a6 + y * a9))
+        xs, xe = self._branch(a, b)
+        fs = c + xs * (b + xs * a)
+        fe = c + xe * (b + xe * a)
+        return (fs if fs > 0.0 else 0.0), (fe if fe > 0.0 else 0.0)
 
     def force_bounds_array(self, contraction) -> tuple[np.ndarray, np.ndarray]:
         xs, xe = self._branch_array(np.asarray(contraction, dtype=float))
