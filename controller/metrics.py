@@ -69,20 +69,32 @@ def delay_s(reference: np.ndarray, measured: np.ndarray, period_s: float, max_la
 
 
 def path_deviation_m(reference_path: np.ndarray, path: np.ndarray) -> float:
-    """RMS distance from each point of ``path`` to the nearest point of ``reference_path``.
+    """RMS distance from each point of ``path`` to the reference path (a polyline).
 
     How well the *shape* of a path is followed, whatever the timing (the paper's ankle figure):
-    a path traced exactly but late has zero deviation and a large time-aligned error. The
-    reference is densified by linear interpolation so that its sampling does not count as error.
+    a path traced exactly but late has zero deviation and a large time-aligned error. For each
+    point: the nearest reference vertex (one matrix product per block), then the nearest point
+    on the two segments that meet there. A periodic reference needs only one period of vertices.
     """
-    from scipy.spatial import cKDTree
-
     ref = np.asarray(reference_path, dtype=float)
-    if len(ref) > 1:
-        fine = np.linspace(0.0, len(ref) - 1.0, 8 * (len(ref) - 1) + 1)
-        ref = np.stack([np.interp(fine, np.arange(len(ref)), ref[:, k]) for k in range(ref.shape[1])], axis=1)
-    distance, _ = cKDTree(ref).query(np.asarray(path, dtype=float))
-    return float(np.sqrt(np.mean(distance**2)))
+    pts = np.asarray(path, dtype=float)
+    ref_sq = np.einsum("ij,ij->i", ref, ref)
+    block = max(1, 1_000_000 // len(ref))
+    best = np.empty(len(pts))
+    for start in range(0, len(pts), block):
+        chunk = pts[start:start + block]
+        # |p - r|^2 = |p|^2 + |r|^2 - 2 p.r: BLAS, not a 3-D temporary.
+        j = np.argmin(ref_sq[None, :] - 2.0 * (chunk @ ref.T), axis=1)
+        d2 = np.sum((chunk - ref[j]) ** 2, axis=1)
+        for k in (j - 1, j):  # the segments (j-1, j) and (j, j+1)
+            ok = (k >= 0) & (k + 1 < len(ref))
+            a, b = ref[np.clip(k, 0, len(ref) - 2)], ref[np.clip(k + 1, 1, len(ref) - 1)]
+            seg = b - a
+            length2 = np.maximum(np.sum(seg * seg, axis=1), 1e-300)
+            u = np.clip(np.sum((chunk - a) * seg, axis=1) / length2, 0.0, 1.0)
+            d2 = np.where(ok, np.minimum(d2, np.sum((chunk - a - u[:, None] * seg) ** 2, axis=1)), d2)
+        best[start:start + block] = d2
+    return float(np.sqrt(np.mean(best)))
 
 
 def tracking_metrics(
@@ -95,7 +107,10 @@ def tracking_metrics(
     saturation_mask: np.ndarray | None = None,
     settle_s: float = DEFAULT_SETTLE_S,
     max_lag_s: float | None = None,
+    period_samples: int | None = None,
 ) -> TrackingMetrics:
+    """Metrics after ``settle_s``. ``period_samples``: the reference repeats with this many
+    samples (the ankle path's shape is then taken from one period of it)."""
     t = np.asarray(time_s, dtype=float)
     keep = t >= t[0] + settle_s
     if np.count_nonzero(keep) < 4:
@@ -106,7 +121,8 @@ def tracking_metrics(
     ref_path = ankle_path_m(links, np.asarray(hip_ref_rad)[keep], np.asarray(knee_ref_rad)[keep])
     path = ankle_path_m(links, np.asarray(hip_rad)[keep], np.asarray(knee_rad)[keep])
     dist = np.linalg.norm(path - ref_path, axis=1)
-    deviation = path_deviation_m(ref_path, path)
+    one_period = ref_path if period_samples is None else ref_path[: period_samples + 1]
+    deviation = path_deviation_m(one_period, path)
     if saturation_mask is not None:
         sat = np.asarray(saturation_mask)[keep] != 0
         sat_fraction = float(np.mean(sat))

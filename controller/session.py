@@ -257,7 +257,8 @@ def run_session(
         metrics = tracking_metrics(arrays["time_s"], arrays["hip_ref_rad"], arrays["knee_ref_rad"],
                                    arrays["hip_rad"], arrays["knee_rad"], prep.params.links,
                                    arrays["saturation_mask"], settle_s=config.settle_s,
-                                   max_lag_s=0.5 * traj.period_s)
+                                   max_lag_s=0.5 * traj.period_s,
+                                   period_samples=int(round(traj.period_s * rate)))
         if isinstance(traj, SquareTrajectory):
             starts = traj.transition_times_s(float(arrays["time_s"][-1]))
             starts = starts[starts >= config.settle_s]
