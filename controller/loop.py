@@ -168,7 +168,7 @@ class ControlLoop:
         device, ctrl, traj, safety = self.device, self.controller, self.trajectory, self.safety
         log_append = self.log.append if self.log is not None else None
         observer, stop, pacer = self.observer, self.stop, self.pacer
-        ended, reason, k, t = "completed", None, 0, 0.0
+        ended, reason, t = "completed", None, 0.0
         done = 0  # periods that produced a sample (a log row)
         ctrl.reset()
         pacer.start()
@@ -194,8 +194,6 @@ class ControlLoop:
                 if verdict.stop:
                     ended, reason = "aborted", verdict.reason
                     break
-            else:
-                k = n
         except KeyboardInterrupt:
             ended, reason = "interrupted", "interrupted by the user"
         except Exception as error:  # a failing controller or device must vent, then report
@@ -207,11 +205,10 @@ class ControlLoop:
             except Exception:
                 pass
             device.vent()
-        periods = done
         return LoopResult(
             ended=ended,
             reason=reason,
-            periods=periods,
+            periods=done,
             duration_s=t,
             pacer=pacer.stats.as_dict(),
             safety_clips=safety.clip_count,

@@ -191,8 +191,12 @@ def run_session(
     observer: Callable[[LoopSample], None] | None = None,
     params: OrthosisParams | None = None,
     device: Device | None = None,
+    overwrite: bool = False,
 ) -> SessionResult:
-    """Prepare, run and log one session on the simulator (or a given device)."""
+    """Prepare, run and log one session on the simulator (or a given device).
+
+    A session folder that already holds a log is refused unless ``overwrite``: nothing is lost.
+    """
     prep = prepare(config, params)
     rate, traj, controller = prep.rate_hz, prep.trajectory, prep.controller
     period = 1.0 / rate
@@ -208,6 +212,8 @@ def run_session(
     start = _dt.datetime.now(_dt.timezone.utc)
     session_id = _session_id(config, start)
     folder = Path(out_dir) / session_id
+    if (folder / "log.csv").exists() and not overwrite:
+        raise SessionError(f"session folder {folder} already holds a log; choose another name")
     folder.mkdir(parents=True, exist_ok=True)
     meta = {
         "format": "airgait-session/1",

@@ -77,7 +77,7 @@ def _run_one(args: tuple) -> dict:
                         base_force_n=test.base_force_n,
                         params_file=params_file, name=f"{test.key}-{variant_name(controller, lag)}")
     try:
-        result = run_session(cfg, out_dir)
+        result = run_session(cfg, out_dir, overwrite=True)  # the validation's own sessions
     except SessionError as error:
         return {"test": test.key, "title": test.title, "controller": variant_name(controller, lag),
                 "ended": "refused", "reason": str(error)}

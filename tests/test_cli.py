@@ -162,6 +162,14 @@ def test_bad_inputs_get_one_line_naming_the_problem_and_status_2(capsys, tmp_pat
     assert "Traceback" not in err
 
 
+def test_a_session_name_in_use_is_refused_and_the_old_log_kept(capsys, tmp_path):
+    assert _simulate(capsys, tmp_path, "--name", "same")[0] == 0
+    before = (tmp_path / "same" / "log.csv").read_bytes()
+    code, _, err = _simulate(capsys, tmp_path, "--name", "same", "--seed", "9")
+    assert code == 2 and "already holds a log" in err
+    assert (tmp_path / "same" / "log.csv").read_bytes() == before
+
+
 def test_replay_of_a_session_reproduces_it(capsys, tmp_path):
     _simulate(capsys, tmp_path, "--name", "s")
     code, out, err = run(capsys, "replay", str(tmp_path / "s"))
