@@ -42,6 +42,7 @@ class LoopSample(NamedTuple):
     meas: Measurement
     output: ControlOutput
     pressure_mpa: tuple[float, ...]  # what was sent after the safety layer
+    saturation_mask: int  # bit i: muscle i could not deliver its force (output.saturation_mask)
 
 
 @dataclass
@@ -128,7 +129,7 @@ def log_row(s: LoopSample) -> tuple:
     meas_p = s.meas.pressure_mpa if s.meas.pressure_mpa is not None else (math.nan,) * 6
     return (
         s.time_s, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad,
-        *s.pressure_mpa, *meas_p, *s.output.tau_ref_nm, s.output.saturation_mask,
+        *s.pressure_mpa, *meas_p, *s.output.tau_ref_nm, s.saturation_mask,
     )
 
 
@@ -185,7 +186,7 @@ class ControlLoop:
                 out = ctrl.step(ref, meas)
                 verdict = safety.filter(t, (meas.hip_rad, meas.knee_rad), out.pressure_mpa)
                 device.command(verdict.pressure_mpa)
-                sample = LoopSample(t, ref, meas, out, verdict.pressure_mpa)
+                sample = LoopSample(t, ref, meas, out, verdict.pressure_mpa, out.saturation_mask)
                 if log_append is not None:
                     log_append(log_row(sample))
                 done = k + 1

@@ -175,7 +175,7 @@ class _Recorder:
 
     def __call__(self, s: LoopSample) -> None:
         self.rows.append((s.time_s, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad,
-                          s.output.saturation_mask))
+                          s.saturation_mask))
 
     def arrays(self) -> dict:
         a = np.asarray(self.rows, dtype=float).reshape(-1, 6)
