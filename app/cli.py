@@ -18,6 +18,8 @@ import math
 import sys
 from pathlib import Path
 
+from controller.model.facts import CONTROLLER_NAMES, flatten_validation_error
+
 EXIT_USAGE = 2
 
 
@@ -53,7 +55,8 @@ def _finite(text: str) -> float:
 
 
 def _params(path: str | None):
-    from controller.params import ParameterError, load_params
+    from controller.model.params import ParameterError
+    from controller.runtime.files import load_params
 
     try:
         return load_params(path)
@@ -63,7 +66,7 @@ def _params(path: str | None):
 
 # ----------------------------------------------------------------------------- model
 def cmd_model(args: argparse.Namespace) -> int:
-    from controller.model import OrthosisModel
+    from controller.model.orthosis import OrthosisModel
 
     model = OrthosisModel.from_params(_params(args.params))
     hip, knee = args.q
@@ -95,7 +98,7 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- params
 def cmd_params(args: argparse.Namespace) -> int:
-    from controller.params import default_params_text
+    from controller.model.params import default_params_text
 
     if args.check:
         params = _params(args.check)
@@ -117,7 +120,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 def _session_config(args: argparse.Namespace):
     from pydantic import ValidationError
 
-    from controller.session import SessionConfig, TrajectorySpec
+    from controller.runtime.session import SessionConfig, TrajectorySpec
 
     try:
         spec = TrajectorySpec(
@@ -133,13 +136,11 @@ def _session_config(args: argparse.Namespace):
             effects=args.effects or [], params_file=args.params, scale_to_fit=args.scale_to_fit, name=args.name,
         )
     except ValidationError as error:
-        item = error.errors()[0]
-        loc = ".".join(str(p) for p in item["loc"])
-        raise CliError(f"{loc}: {item['msg'].removeprefix('Value error, ')}") from None
+        raise CliError(flatten_validation_error(error)[0]) from None
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from controller.session import SessionError, run_session
+    from controller.runtime.session import SessionError, run_session
 
     config = _session_config(args)
     params = _params(args.params)
@@ -164,9 +165,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- replay
 def cmd_replay(args: argparse.Namespace) -> int:
-    from controller.effects import EffectError, parse_effects
-    from controller.logs import LogError, read_log
-    from controller.replay import replay_log
+    from controller.sim.effects import EffectError, parse_effects
+    from controller.runtime.logs import LogError, read_log
+    from controller.analysis.replay import replay_log
 
     params = _params(args.params)
     try:
@@ -184,7 +185,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 # -------------------------------------------------------------------------- validate
 def cmd_validate(args: argparse.Namespace) -> int:
-    from controller.validation import run_validation
+    from controller.analysis.validation import run_validation
 
     _params(args.params)
     summary = run_validation(args.out, params_file=args.params, seed=args.seed, workers=args.workers,
@@ -243,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--knee-amplitude", type=_non_negative, default=0.4, metavar="RAD")
     p.add_argument("--transition", type=_positive, default=0.5, metavar="S", help="square: transition time")
     p.add_argument("--duration", type=_positive, default=20.0, metavar="S")
-    p.add_argument("--controller", choices=("paper", "allocation", "feedback"), default="paper")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="paper")
     p.add_argument("--lag-compensation", action="store_true", help="invert the regulators' known lag")
     p.add_argument("--base-force", type=_non_negative, metavar="N", help="co-contraction force R (default 60)")
     p.add_argument("--rate", type=_positive, metavar="HZ", help="control rate (default 200)")

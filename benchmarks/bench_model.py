@@ -16,7 +16,7 @@ import timeit
 import numpy as np
 from scipy.optimize import brentq
 
-from controller.model import OrthosisModel
+from controller.model.orthosis import OrthosisModel
 
 
 def median_us(fn, number: int, repeat: int = 15) -> float:

@@ -22,12 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.control import Measurement, make_controller
-from controller.model import OrthosisModel
-from controller.params import default_params
-from controller.plant import BatchPlant, Plant, PlantModel
-from controller.session import SessionConfig, TrajectorySpec, run_session
-from controller.trajectories import SineTrajectory
+from controller.control.controllers import make_controller
+from controller.interface.device import Measurement
+from controller.model.orthosis import OrthosisModel
+from controller.model.params import default_params
+from controller.sim.plant import BatchPlant, Plant, PlantModel
+from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
+from controller.control.trajectories import SineTrajectory
 
 AIRGAIT = [sys.executable, "-m", "app.cli"]
 
@@ -65,7 +66,7 @@ def controller_steps() -> dict[str, float]:
 def plant_alone(integrator: str) -> float:
     import tomllib
 
-    from controller.params import default_params_text, params_from_dict
+    from controller.model.params import default_params_text, params_from_dict
 
     data = tomllib.loads(default_params_text())
     data["simulator"]["integrator"] = integrator

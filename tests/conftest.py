@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from controller.params import default_params
+from controller.model.params import default_params
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from controller.logs import LOG_COLUMNS, read_log
+from controller.runtime.logs import LOG_COLUMNS, read_log
 
 
 def run(capsys, *argv):
@@ -30,7 +30,7 @@ def test_model_quick_look_prints_torques_and_muscles(capsys):
 
 
 def test_model_json_matches_the_model(capsys, params):
-    from controller.dynamics import LegDynamics
+    from controller.model.dynamics import LegDynamics
 
     code, out, _ = run(capsys, "model", "--q", "1.2", "0.7", "--qd", "0.5", "-1", "--qdd", "2", "3", "--json",
                        "--force", "100")

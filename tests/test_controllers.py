@@ -9,19 +9,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.control import (
+from controller.control.controllers import (
     AllocationController,
     FeedbackController,
     LagCompensated,
-    Measurement,
     PaperController,
     _pair_forces,
     allocate_forces,
     make_controller,
 )
-from controller.model import OrthosisModel
-from controller.pam import PressureFlag
-from controller.trajectories import RefSample, SineTrajectory
+from controller.interface.device import Measurement
+from controller.model.orthosis import OrthosisModel
+from controller.model.pam import PressureFlag
+from controller.control.trajectories import RefSample, SineTrajectory
 
 posture = st.tuples(st.floats(math.pi / 2 - 0.5, math.pi / 2 + 0.5), st.floats(0.0, 1.2))
 motion = st.tuples(*[st.floats(-2.0, 2.0)] * 2, *[st.floats(-10.0, 10.0)] * 2)

@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of the two-link leg (controller/dynamics.py).
+"""Rigid-body dynamics of the two-link leg (controller/model/dynamics.py).
 
 The closed form is checked against an independent Lagrangian derivation (sympy) written
 directly from the frame of docs/conventions.md: hip at the origin, x forward, y up,
@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from controller.dynamics import LegDynamics
+from controller.model.dynamics import LegDynamics
 
 HALF_PI = math.pi / 2.0
 

@@ -1,4 +1,4 @@
-"""Effects: how a real rig differs from the nominal model (controller/effects.py), how
+"""Effects: how a real rig differs from the nominal model (controller/sim/effects.py), how
 PlantModel.build applies them, and that each one changes the simulated motion the way physics says.
 
 Frame (docs/conventions.md): hip_rad = th1 (pi/2 hangs, increasing = extension), knee_rad = th2
@@ -24,10 +24,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq, fsolve
 
-from controller.effects import ALLOWED_WHERE, ESTIMATE_KEYS, Effect, EffectError, make_effect, parse_effect, parse_effects
-from controller.geometry import MuscleGeometry
-from controller.params import MUSCLE_NAMES
-from controller.plant import Plant, PlantModel, reference_accel
+from controller.sim.effects import ALLOWED_WHERE, ESTIMATE_KEYS, Effect, EffectError, make_effect, parse_effect, parse_effects
+from controller.model.geometry import MuscleGeometry
+from controller.model.facts import MUSCLE_NAMES
+from controller.sim.plant import Plant, PlantModel, reference_accel
 
 HALF_PI = math.pi / 2.0
 HIP_FLEXOR, HIP_EXTENSOR, KNEE_FLEXOR, KNEE_EXTENSOR, BI_FLEXOR, BI_EXTENSOR = range(6)

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.control import make_controller
-from controller.feasibility import ScaledTrajectory, check_trajectory, scale_to_fit, torque_capacity_margin
-from controller.model import OrthosisModel
-from controller.trajectories import RefArrays, SineTrajectory, SquareTrajectory
+from controller.control.controllers import make_controller
+from controller.control.feasibility import ScaledTrajectory, check_trajectory, scale_to_fit, torque_capacity_margin
+from controller.model.orthosis import OrthosisModel
+from controller.control.trajectories import RefArrays, SineTrajectory, SquareTrajectory
 
 RATE_HZ = 200.0
 

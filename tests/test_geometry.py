@@ -1,4 +1,4 @@
-"""Muscle geometry: lengths, contractions and moment arms (controller/geometry.py).
+"""Muscle geometry: lengths, contractions and moment arms (controller/model/geometry.py).
 
 Frame (docs/conventions.md): hip at the origin, x forward, y up, u(phi) = (cos phi, -sin phi);
 th1 = pi/2 hangs down, flexion of the hip is th1 decreasing, th2 > 0 is knee flexion.
@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.geometry import MuscleGeometry, paper_lengths
-from controller.params import MUSCLE_NAMES
+from controller.model.geometry import MuscleGeometry, paper_lengths
+from controller.model.facts import MUSCLE_NAMES
 
 HALF_PI = math.pi / 2.0
 HIP_FLEXOR, HIP_EXTENSOR, KNEE_FLEXOR, KNEE_EXTENSOR, BI_FLEXOR, BI_EXTENSOR = range(6)

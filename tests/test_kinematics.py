@@ -1,4 +1,4 @@
-"""Forward kinematics and clinical angle conversions (controller/kinematics.py).
+"""Forward kinematics and clinical angle conversions (controller/model/kinematics.py).
 
 Frame (docs/conventions.md): hip at the origin, x forward, y up, u(phi) = (cos phi, -sin phi);
 knee at d21 u(th1), ankle at d21 u(th1) + dT2 u(th1 + th2). Clinical hip flexion = pi/2 - th1,
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.kinematics import (
+from controller.model.kinematics import (
     HANGING_HIP_RAD,
     ankle_path_m,
     ankle_position_m,

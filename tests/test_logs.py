@@ -1,4 +1,4 @@
-"""Session logs (controller/logs.py) against the contract of the shared FORMATS.md."""
+"""Session logs (controller/runtime/logs.py) against the contract of the shared FORMATS.md."""
 
 from __future__ import annotations
 
@@ -20,10 +20,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import controller
-import controller.logs as logs_module
-from controller.logs import LOG_COLUMNS, LogError, LogWriter, read_log, write_meta
-from controller.params import params_hash
-from controller.session import SessionConfig, TrajectorySpec, run_session
+import controller.runtime.logs as logs_module
+from controller.runtime.logs import LOG_COLUMNS, LogError, LogWriter, read_log, write_meta
+from controller.model.params import params_hash
+from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
 
 # FORMATS.md, "Session log": required columns, muscles in the order of REFERENCE.md.
 MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor", "bi_flexor", "bi_extensor")
@@ -344,7 +344,7 @@ CHILD = textwrap.dedent("""
     import os, signal, sys, time
     sys.path.insert(0, {tests!r})
     from test_logs import _row, _wait_for_lines
-    from controller.logs import LogWriter
+    from controller.runtime.logs import LogWriter
     path, n, how = sys.argv[1], int(sys.argv[2]), sys.argv[3]
     w = LogWriter(path, threaded=True)
     for k in range(n):

@@ -1,4 +1,4 @@
-"""Control loop, pacing, device interface and session runner (controller/loop.py, device.py, session.py).
+"""Control loop, pacing, device interface and session runner (controller/runtime/loop.py, device.py, session.py).
 
 The plant is the real simulator behind the real SimulatedDevice; controllers are the real ones.
 Nothing here asserts on wall-clock time: pacing is checked with an injected fake clock.
@@ -16,15 +16,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.control import ControlOutput, make_controller
-from controller.device import DeviceError, SimulatedDevice
-from controller.logs import LOG_COLUMNS, LogWriter, read_log
-from controller.loop import ControlLoop, FastPacer, RealTimePacer
-from controller.model import OrthosisModel
-from controller.params import MUSCLE_NAMES
-from controller.safety import SafetyLayer
-from controller.session import SessionConfig, SessionError, TrajectorySpec, run_session
-from controller.trajectories import SineTrajectory
+from controller.control.controllers import ControlOutput, make_controller
+from controller.devices.simulated import SimulatedDevice
+from controller.interface.device import DeviceError
+from controller.runtime.logs import LOG_COLUMNS, LogWriter, read_log
+from controller.runtime.loop import ControlLoop, FastPacer, RealTimePacer
+from controller.model.orthosis import OrthosisModel
+from controller.model.facts import MUSCLE_NAMES
+from controller.control.safety import SafetyLayer
+from controller.runtime.session import SessionConfig, SessionError, TrajectorySpec, run_session
+from controller.control.trajectories import SineTrajectory
 
 ZEROS = (0.0,) * 6
 HIP_ROM = (math.pi / 2 - 0.6, math.pi / 2 + 0.6)  # REFERENCE.md software limits

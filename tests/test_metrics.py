@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.metrics import delay_s, time_to_reach_s, tracking_metrics
+from controller.control.metrics import delay_s, time_to_reach_s, tracking_metrics
 
 DT = 0.005
 
@@ -55,8 +55,8 @@ def test_time_to_reach_a_step_is_the_measured_lag():
 
 
 def test_path_deviation_ignores_timing_but_not_shape(params):
-    from controller.kinematics import ankle_path_m
-    from controller.metrics import path_deviation_m
+    from controller.model.kinematics import ankle_path_m
+    from controller.control.metrics import path_deviation_m
 
     t = np.arange(0, 4, DT)
     hip = 1.57 + 0.3 * np.sin(np.pi * t)

@@ -1,4 +1,4 @@
-"""PAM static model and its closed-form inverse (controller/pam.py).
+"""PAM static model and its closed-form inverse (controller/model/pam.py).
 
 Force polynomial of the paper (equation and Table 2): F = C0(y) + B(y) x + A(y) x^2 with
 A = a4 + a7 y, B = a2 + a5 y + a8 y^2, C0 = a1 + a3 y + a6 y^2 + a9 y^3. A PAM cannot push, so
@@ -17,8 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-from controller.pam import PamModel, PressureFlag, describe_flags
-from controller.params import default_params
+from controller.model.pam import PamModel, PressureFlag, describe_flags
+from controller.model.params import default_params
 
 # paper Table 2: a1..a9
 A1, A2, A3, A4, A5, A6, A7, A8, A9 = (-7.0, 2384.0, -1135.0, -467.0, -12480.0, 8682.0, 4160.0, 13290.0, -15960.0)

@@ -1,4 +1,4 @@
-"""Parameter loading and validation (controller/params.py).
+"""Parameter loading and validation (controller/model/params.py).
 
 The defaults must be the paper's tables number for number (Tables 2 and 3 of the AIRGAIT paper)
 plus the project's reference numbers (docs/conventions.md); impossible values must be refused
@@ -15,15 +15,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller.params import (
+from controller.model.params import (
     MUSCLE_NAMES,
     OrthosisParams,
     ParameterError,
     default_params,
     default_params_text,
-    load_params,
     params_from_dict,
 )
+from controller.runtime.files import load_params
 
 HALF_PI = math.pi / 2.0
 
@@ -218,7 +218,7 @@ def test_rest_length_shorter_than_longest_path_is_rejected():
 @given(index=st.integers(0, 5), fraction=st.floats(0.05, 0.995))
 def test_any_rest_length_below_the_longest_path_in_range_is_rejected(index, fraction):
     # The longest path in the software range of motion, from the default geometry.
-    from controller.geometry import MuscleGeometry
+    from controller.model.geometry import MuscleGeometry
 
     p = default_params()
     longest = MuscleGeometry.from_params(p).longest_paths_in_range(p.joints.hip_rom_rad, p.joints.knee_rom_rad)

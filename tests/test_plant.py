@@ -1,4 +1,4 @@
-"""The simulated orthosis (controller/plant.py, controller/compiled.py).
+"""The simulated orthosis (controller/sim/plant.py, controller/sim/compiled.py).
 
 Frame (docs/conventions.md): hip_rad = th1, the absolute thigh angle, pi/2 hangs down and
 increasing th1 extends the hip; knee_rad = th2, relative, positive = flexion. Moment arm
@@ -25,10 +25,10 @@ from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import fsolve
 
-from controller.compiled import compile_accel, compile_stepper
-from controller.effects import parse_effects
-from controller.params import default_params, default_params_text, params_from_dict
-from controller.plant import BatchPlant, Plant, PlantModel, reference_accel
+from controller.sim.compiled import compile_accel, compile_stepper
+from controller.sim.effects import parse_effects
+from controller.model.params import default_params, default_params_text, params_from_dict
+from controller.sim.plant import BatchPlant, Plant, PlantModel, reference_accel
 
 HALF_PI = math.pi / 2.0
 HIP_FLEXOR, HIP_EXTENSOR, KNEE_FLEXOR, KNEE_EXTENSOR, BI_FLEXOR, BI_EXTENSOR = range(6)

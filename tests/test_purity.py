@@ -88,7 +88,7 @@ def test_scanner_passes_clean_and_look_alike_code():
 # ------------------------------------------------------------- the package
 def test_controller_sources_import_no_web_or_network_module():
     files = sorted(PACKAGE_DIR.rglob("*.py"))
-    assert PACKAGE_DIR / "params.py" in files  # the scan really sees the package
+    assert PACKAGE_DIR / "model" / "params.py" in files  # the scan really sees the package
     violations = []
     for path in files:
         violations += forbidden_imports(path.read_text(encoding="utf-8"), str(path.relative_to(PACKAGE_DIR.parent)))
@@ -115,6 +115,6 @@ def test_importing_every_controller_module_loads_no_web_framework():
     )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout.strip().splitlines()[-1])
-    assert "controller.params" in report["modules"]
-    assert "controller.dynamics" in report["modules"]
+    assert "controller.model.params" in report["modules"]
+    assert "controller.model.dynamics" in report["modules"]
     assert report["loaded"] == []

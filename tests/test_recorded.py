@@ -12,15 +12,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.recorded import (
-    DEFAULT_WALK_FILE,
+from controller.control.recorded import (
     RecordedTrajectory,
     Recording,
     detect_period,
     fit_cycle,
-    read_recording,
 )
-from controller.trajectories import TrajectoryError
+from controller.control.trajectories import TrajectoryError
+from controller.data import DEFAULT_WALK_FILE
+from controller.runtime.files import read_recording, recorded_trajectory_from_file
 
 DATA_DIR = Path(__file__).resolve().parents[1] / "controller" / "data"
 DEFAULT_WALK = DATA_DIR / DEFAULT_WALK_FILE
@@ -136,7 +136,7 @@ def test_synthetic_recording_gives_back_period_and_signal(
             f"hip_flexion_{unit}": [repr(float(v)) for v in hip_flexion * scale],
         },
     )
-    trajectory = RecordedTrajectory.from_file(path)
+    trajectory = recorded_trajectory_from_file(path)
     cycle = trajectory.cycle
     # The signal is exactly periodic: parabolic peak refinement lands well within 0.1 %.
     assert trajectory.detected_period_s == pytest.approx(period_s, rel=1e-3)
@@ -283,7 +283,7 @@ def _default_rows(duration_s: float, rate_hz: float = 100.0) -> dict[str, list]:
 
 def _raises_one_line(path: Path, *fragments: str, **kwargs) -> str:
     with pytest.raises(TrajectoryError) as info:
-        RecordedTrajectory.from_file(path, **kwargs)
+        recorded_trajectory_from_file(path, **kwargs)
     message = str(info.value)
     assert "\n" not in message and message
     for fragment in fragments:

@@ -1,4 +1,4 @@
-"""The safety layer between every controller and the muscles (controller/safety.py).
+"""The safety layer between every controller and the muscles (controller/control/safety.py).
 
 Limits come from the shared REFERENCE.md: commanded pressure 0 .. 0.5 MPa, software range of motion
 hip pi/2 +- 0.6 rad and knee 0 .. 1.25 rad, potentiometer noise 2 mrad (1 sigma).
@@ -14,8 +14,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from controller.params import MUSCLE_NAMES, params_from_dict
-from controller.safety import SafetyLayer
+from controller.model.facts import MUSCLE_NAMES
+from controller.model.params import params_from_dict
+from controller.control.safety import SafetyLayer
 
 # REFERENCE.md
 P_MIN_MPA, P_MAX_MPA = 0.0, 0.5

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.trajectories import SineTrajectory, SquareTrajectory, TrajectoryError
+from controller.control.trajectories import SineTrajectory, SquareTrajectory, TrajectoryError
 
 FD_STEP_S = 1e-5
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from controller.validation import run_validation
+from controller.analysis.validation import run_validation
 
 pytestmark = pytest.mark.slow
 

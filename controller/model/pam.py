@@ -34,7 +34,7 @@ from enum import IntFlag
 
 import numpy as np
 
-from controller.params import OrthosisParams
+from controller.model.params import OrthosisParams
 
 
 class PressureFlag(IntFlag):

@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from controller.params import Links
+from controller.model.facts import HANGING_HIP_RAD
+from controller.model.params import Links
 
-HANGING_HIP_RAD = math.pi / 2.0
 
 
 def _xp(x):

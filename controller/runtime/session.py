@@ -20,17 +20,21 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from controller import __version__
-from controller.control import Controller, Measurement, make_controller
-from controller.device import Device, SimulatedDevice
-from controller.effects import Effect, EffectError, parse_effects
-from controller.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
-from controller.logs import LogWriter, write_meta
-from controller.loop import ControlLoop, FastPacer, LoopResult, LoopSample, RealTimePacer, StopSignal
-from controller.metrics import DEFAULT_SETTLE_S, TrackingMetrics, time_to_reach_s, tracking_metrics
-from controller.model import OrthosisModel
-from controller.params import OrthosisParams, load_params, params_hash
-from controller.safety import SafetyLayer
-from controller.trajectories import SineTrajectory, SquareTrajectory, Trajectory, TrajectoryError
+from controller.control.controllers import Controller, make_controller
+from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER_SINE_RAD
+from controller.interface.device import Measurement
+from controller.devices.simulated import SimulatedDevice
+from controller.interface.device import Device
+from controller.sim.effects import Effect, EffectError, parse_effects
+from controller.control.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
+from controller.runtime.logs import LogWriter, write_meta
+from controller.runtime.loop import ControlLoop, FastPacer, LoopResult, LoopSample, RealTimePacer, StopSignal
+from controller.control.metrics import DEFAULT_SETTLE_S, TrackingMetrics, time_to_reach_s, tracking_metrics
+from controller.model.orthosis import OrthosisModel
+from controller.model.params import OrthosisParams, params_hash
+from controller.runtime.files import load_params, recorded_trajectory_from_file
+from controller.control.safety import SafetyLayer
+from controller.control.trajectories import SineTrajectory, SquareTrajectory, Trajectory, TrajectoryError
 
 
 class SessionError(ValueError):
@@ -42,16 +46,16 @@ class TrajectorySpec(BaseModel):
 
     kind: Literal["sine", "square", "recorded"] = "sine"
     frequency_hz: float | None = Field(default=None, description="sine and square")
-    hip_mean_rad: float = 1.57
-    hip_amplitude_rad: float = 0.4
-    knee_mean_rad: float = 0.4
-    knee_amplitude_rad: float = 0.4
+    hip_mean_rad: float = PAPER_SINE_RAD["hip_mean_rad"]
+    hip_amplitude_rad: float = PAPER_SINE_RAD["hip_amplitude_rad"]
+    knee_mean_rad: float = PAPER_SINE_RAD["knee_mean_rad"]
+    knee_amplitude_rad: float = PAPER_SINE_RAD["knee_amplitude_rad"]
     transition_s: float = 0.5
     file: str | None = Field(default=None, description="recorded: a motion-lab CSV; None = the shipped walk")
     period_s: float | None = Field(default=None, description="recorded: cycle period of the replay")
 
     def build(self) -> Trajectory:
-        from controller.recorded import RecordedTrajectory
+        from controller.control.recorded import RecordedTrajectory
 
         if self.kind in ("sine", "square"):
             if self.frequency_hz is None:
@@ -68,14 +72,14 @@ class TrajectorySpec(BaseModel):
             raise TrajectoryError(f"period must be a positive number of seconds, got {self.period_s}")
         if self.file is None:
             return RecordedTrajectory.default(period_s=self.period_s)
-        return RecordedTrajectory.from_file(self.file, period_s=self.period_s)
+        return recorded_trajectory_from_file(self.file, period_s=self.period_s)
 
 
 class SessionConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    trajectory: TrajectorySpec = TrajectorySpec(frequency_hz=0.1)
-    controller: Literal["paper", "allocation", "feedback"] = "paper"
+    trajectory: TrajectorySpec = TrajectorySpec(frequency_hz=DEFAULT_FREQUENCY_HZ)
+    controller: Literal[CONTROLLER_NAMES] = "paper"
     lag_compensation: bool = False
     base_force_n: float | None = Field(default=None, ge=0.0, le=1000.0)
     rate_hz: float | None = Field(default=None, ge=10.0, le=5000.0)

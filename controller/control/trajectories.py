@@ -16,6 +16,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from controller.model.facts import PAPER_SINE_RAD
+
 
 class TrajectoryError(ValueError):
     """A trajectory that cannot be built or run; the message says what and where."""
@@ -118,10 +120,10 @@ class SineTrajectory(_PeriodicAboutMean):
     def __init__(
         self,
         frequency_hz: float,
-        hip_mean_rad: float = 1.57,
-        hip_amplitude_rad: float = 0.4,
-        knee_mean_rad: float = 0.4,
-        knee_amplitude_rad: float = 0.4,
+        hip_mean_rad: float = PAPER_SINE_RAD["hip_mean_rad"],
+        hip_amplitude_rad: float = PAPER_SINE_RAD["hip_amplitude_rad"],
+        knee_mean_rad: float = PAPER_SINE_RAD["knee_mean_rad"],
+        knee_amplitude_rad: float = PAPER_SINE_RAD["knee_amplitude_rad"],
         hip_phase_rad: float = 0.0,
         knee_phase_rad: float = 0.0,
     ) -> None:
@@ -187,10 +189,10 @@ class SquareTrajectory(_PeriodicAboutMean):
     def __init__(
         self,
         frequency_hz: float,
-        hip_mean_rad: float = 1.57,
-        hip_amplitude_rad: float = 0.4,
-        knee_mean_rad: float = 0.4,
-        knee_amplitude_rad: float = 0.4,
+        hip_mean_rad: float = PAPER_SINE_RAD["hip_mean_rad"],
+        hip_amplitude_rad: float = PAPER_SINE_RAD["hip_amplitude_rad"],
+        knee_mean_rad: float = PAPER_SINE_RAD["knee_mean_rad"],
+        knee_amplitude_rad: float = PAPER_SINE_RAD["knee_amplitude_rad"],
         transition_s: float = 0.5,
     ) -> None:
         super().__init__(frequency_hz, hip_mean_rad, hip_amplitude_rad, knee_mean_rad, knee_amplitude_rad)

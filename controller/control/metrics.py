@@ -12,8 +12,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from controller.kinematics import ankle_path_m
-from controller.params import Links
+from controller.model.kinematics import ankle_path_m
+from controller.model.params import Links
 
 DEFAULT_SETTLE_S = 1.0
 

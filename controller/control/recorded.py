@@ -26,15 +26,15 @@ looked for only within 0.3 cycle after the hip's flexion maximum (late swing, ~8
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from controller.trajectories import RefArrays, RefSample, Trajectory, TrajectoryError, _check_positive
+from controller.data import DEFAULT_WALK_FILE, packaged_text
+from controller.control.trajectories import RefArrays, RefSample, Trajectory, TrajectoryError, _check_positive
 
 # Column names of FORMATS.md "Recorded trajectory" (matched case-insensitively, spaces stripped).
 TIME_COLUMN = "time_s"
@@ -68,7 +68,6 @@ PEAK_TOLERANCE = 0.05
 # up to it: harmonics = ceil(6 Hz * T), i.e. 7 for a 1.1 s stride.
 DEFAULT_CUTOFF_HZ = 6.0
 
-DEFAULT_WALK_FILE = "default_walk.csv"
 
 _TWO_PI = 2.0 * math.pi
 
@@ -125,30 +124,8 @@ def _short(token: str) -> str:
     return repr(text)
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Read a recorded walk (shared FORMATS.md, "Recorded trajectory") into the orthosis convention.
-
-    Raises TrajectoryError with a one-line message for a missing or unreadable file, missing
-    columns, a non-numeric, empty, NaN or infinite value (column, line, row and time named), a
-    time that does not strictly increase (row named) and fewer than 3 samples.
-    """
-    path = Path(path)
-    name = path.name
-    try:
-        # utf-8-sig: spreadsheet exports often start with a byte-order mark.
-        with path.open("r", newline="", encoding="utf-8-sig") as handle:
-            return _parse(csv.reader(handle), name)
-    except FileNotFoundError:
-        raise TrajectoryError(f"recording file not found: {path}") from None
-    except UnicodeDecodeError as exc:
-        raise TrajectoryError(f"recording {name} is not a UTF-8 text CSV file ({exc.reason})") from None
-    except csv.Error as exc:
-        raise TrajectoryError(f"recording {name} is not a valid CSV file: {exc}") from None
-    except OSError as exc:
-        raise TrajectoryError(f"cannot read recording {path}: {exc.strerror or exc}") from None
-
-
-def _parse(reader, name: str) -> Recording:
+def parse_recording(reader, name: str) -> Recording:
+    """Parse CSV rows (an iterator of lists of cells, header first) of a recording named ``name``."""
     header = next(reader, None)
     if header is None:
         raise TrajectoryError(f"recording {name} is empty (no header line)")
@@ -568,16 +545,10 @@ class RecordedTrajectory(Trajectory):
         return cls(fit_cycle(recording, harmonics, min_period_s, max_period_s, min_correlation), period_s)
 
     @classmethod
-    def from_file(
-        cls, path: str | Path, period_s: float | None = None, harmonics: int | None = None
-    ) -> RecordedTrajectory:
-        return cls.from_recording(read_recording(path), period_s, harmonics)
-
-    @classmethod
     def default(cls, period_s: float | None = None) -> RecordedTrajectory:
         """The project's own normative walk (controller/data/default_walk.csv, ~1.1 s cycle)."""
-        with resources.as_file(resources.files("controller") / "data" / DEFAULT_WALK_FILE) as path:
-            return cls.from_file(path, period_s)
+        rows = csv.reader(io.StringIO(packaged_text(DEFAULT_WALK_FILE)))
+        return cls.from_recording(parse_recording(rows, DEFAULT_WALK_FILE), period_s)
 
     @property
     def period_s(self) -> float:

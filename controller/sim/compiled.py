@@ -4,9 +4,9 @@ The simulator evaluates muscle geometry, PAM forces and rigid-body dynamics two 
 four (RK4) times per plant step. Written generically, with loops over muscles and calls into the
 geometry, PAM and dynamics modules, one evaluation costs ~7 us; specialized to one parameter set,
 with the attachment points folded into constants, no loops and no calls, it costs ~3 us. This
-module generates the specialized functions from a :class:`~controller.plant.PlantModel`.
+module generates the specialized functions from a :class:`~controller.sim.plant.PlantModel`.
 
-The geometry here is the closed form of the point model of controller/geometry.py, written with
+The geometry here is the closed form of the point model of controller/model/geometry.py, written with
 dot products so that each muscle's squared length is a short trigonometric polynomial:
 
 * pelvis -> thigh:  L^2 = |P|^2 + |T|^2 - 2 (E1 c1 + E2 s1),        r_hip  = (E2 c1 - E1 s1) / L
@@ -16,7 +16,7 @@ dot products so that each muscle's squared length is a short trigonometric polyn
   r_knee = (d21 (a s2 - b c2) + G4 c12 - G3 s12) / L
 
 (c1 = cos th1, c2 = cos th2, c12 = cos(th1 + th2); E, F, G constants of the attachment points).
-The tests hold the compiled functions to controller/geometry.py, pam.py and dynamics.py
+The tests hold the compiled functions to controller/model/geometry.py, pam.py and dynamics.py
 (tests/test_plant.py) to 1e-12.
 
 ``mode="scalar"`` gives functions on floats; ``mode="array"`` the same on numpy arrays of shape
@@ -31,12 +31,11 @@ from typing import Callable
 
 import numpy as np
 
-from controller.geometry import PELVIS, SHANK, THIGH
+from controller.model.facts import HANGING_HIP_RAD, N_MUSCLES
+from controller.model.geometry import PELVIS, SHANK, THIGH
 
 HYSTERESIS_VELOCITY_M_S = 0.01
 COULOMB_VELOCITY_RAD_S = 0.05
-HANGING_HIP_RAD = math.pi / 2.0
-N_MUSCLES = 6
 
 
 def _nonzero(value) -> bool:
@@ -134,7 +133,7 @@ def _accel_lines(model, mode: str, values: dict, q1: str, q2: str, v1: str, v2: 
     if _nonzero(c2_):
         values["C2"] = c2_
         emit(f"t2 = t2 - C2 * {fn}tanh({v2} * {_lit(1.0 / COULOMB_VELOCITY_RAD_S)})")
-    # Rigid body (controller/dynamics.py): qdd = M^-1 (tau - C - g). Masses may vary per variant.
+    # Rigid body (controller/model/dynamics.py): qdd = M^-1 (tau - C - g). Masses may vary per variant.
     for name, value in zip(("KA", "KB", "KC", "KG1", "KG2"), dyn._consts):
         values[name] = value
     emit("m11 = KA + 2.0 * KB * c2; m12 = KC + KB * c2; g12 = KG2 * c12")

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controller.dynamics import LegDynamics
-from controller.geometry import MuscleGeometry
-from controller.kinematics import ankle_position_m, hip_flexion_rad, knee_position_m
-from controller.pam import PamModel, describe_flags
-from controller.params import MUSCLE_NAMES, OrthosisParams, default_params
+from controller.model.dynamics import LegDynamics
+from controller.model.geometry import MuscleGeometry
+from controller.model.kinematics import ankle_position_m, hip_flexion_rad, knee_position_m
+from controller.model.pam import PamModel, describe_flags
+from controller.model.facts import MUSCLE_NAMES
+from controller.model.params import OrthosisParams, default_params
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.params import MUSCLE_NAMES
+from controller.model.facts import MUSCLE_NAMES
 
 REQUIRED_COLUMNS: tuple[str, ...] = (
     "time_s",

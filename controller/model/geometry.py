@@ -27,7 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller.params import MUSCLE_NAMES, SEGMENTS, OrthosisParams
+from controller.model.facts import MUSCLE_NAMES, SEGMENTS
+from controller.model.params import OrthosisParams
 
 PELVIS, THIGH, SHANK = 0, 1, 2
 CHUNK = 4096  # postures per block in the vectorized paths
@@ -133,14 +134,14 @@ class MuscleGeometry:
 
     @cached_property
     def _compiled(self):
-        # Straight-line code specialized to these attachment points (controller/compiled.py).
-        from controller.compiled import compile_geometry
+        # Straight-line code specialized to these attachment points (controller/sim/compiled.py).
+        from controller.sim.compiled import compile_geometry
 
         return compile_geometry(self, "scalar")
 
     @cached_property
     def _compiled_array(self):
-        from controller.compiled import compile_geometry
+        from controller.sim.compiled import compile_geometry
 
         return compile_geometry(self, "array")
 

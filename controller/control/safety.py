@@ -21,9 +21,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Sequence
 
-from controller.params import JOINT_NAMES, MUSCLE_NAMES, OrthosisParams
+from controller.model.facts import JOINT_NAMES, MUSCLE_NAMES, N_MUSCLES
+from controller.model.params import OrthosisParams
 
-N_MUSCLES = len(MUSCLE_NAMES)
 VENTED: tuple[float, ...] = (0.0,) * N_MUSCLES
 
 

@@ -24,7 +24,7 @@ changes with the leg's deviation from the reference in the restoring direction (
 intrinsic stiffness under co-contraction), which is what keeps the paper's open-loop scheme
 stable. Using the measured posture would cancel that stiffness.
 
-Outputs are not safe to send as they are: every command passes controller.safety first.
+Outputs are not safe to send as they are: every command passes controller.control.safety first.
 """
 
 from __future__ import annotations
@@ -33,23 +33,13 @@ import math
 from abc import ABC, abstractmethod
 from typing import NamedTuple, Sequence
 
-from controller.model import OrthosisModel
-from controller.pam import SATURATED
-from controller.params import MUSCLE_NAMES
-from controller.trajectories import RefSample, Trajectory
+from controller.model.orthosis import OrthosisModel
+from controller.model.pam import SATURATED
+from controller.interface.device import Measurement
+from controller.model.facts import CONTROLLER_NAMES, MUSCLE_NAMES, N_MUSCLES
+from controller.control.trajectories import RefSample, Trajectory
 
-N_MUSCLES = len(MUSCLE_NAMES)
 HIP_FLEXOR, HIP_EXTENSOR, KNEE_FLEXOR, KNEE_EXTENSOR, BI_FLEXOR, BI_EXTENSOR = range(N_MUSCLES)
-CONTROLLER_NAMES = ("paper", "allocation", "feedback")
-
-
-class Measurement(NamedTuple):
-    """What a device reports at one control instant."""
-
-    time_s: float
-    hip_rad: float
-    knee_rad: float
-    pressure_mpa: tuple[float, ...] | None = None  # measured regulator outputs, if any
 
 
 class ControlOutput(NamedTuple):

@@ -16,7 +16,7 @@ the paper's expressions with g replaced by -g reproduce these (tests/test_dynami
 
 Every function takes floats (plain Python math: fast on the control path) or numpy arrays of any
 broadcastable shape (vectorized over samples or parameter variants). Joint damping, friction and
-muscle torques are the plant's business (controller/plant.py), not the rigid body's.
+muscle torques are the plant's business (controller/sim/plant.py), not the rigid body's.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controller.params import Links, OrthosisParams
+from controller.model.params import Links, OrthosisParams
 
 
 def _xp(x):

@@ -23,11 +23,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Protocol
 
-from controller.control import ControlOutput, Controller, Measurement
-from controller.device import Device
-from controller.logs import LogWriter
-from controller.safety import VENTED, SafetyLayer
-from controller.trajectories import RefSample, Trajectory
+from controller.control.controllers import ControlOutput, Controller
+from controller.interface.device import Measurement
+from controller.interface.device import Device
+from controller.runtime.logs import LogWriter
+from controller.control.safety import VENTED, SafetyLayer
+from controller.control.trajectories import RefSample, Trajectory
 
 
 class StopSignal(Protocol):
@@ -125,7 +126,7 @@ class LoopResult:
 
 
 def log_row(s: LoopSample) -> tuple:
-    """One log.csv row (controller.logs.LOG_COLUMNS) for a loop sample."""
+    """One log.csv row (controller.runtime.logs.LOG_COLUMNS) for a loop sample."""
     meas_p = s.meas.pressure_mpa if s.meas.pressure_mpa is not None else (math.nan,) * 6
     return (
         s.time_s, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad,

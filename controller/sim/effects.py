@@ -28,7 +28,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, model_validator
 
-from controller.params import JOINT_NAMES, MUSCLE_NAMES
+from controller.model.facts import JOINT_NAMES, MUSCLE_NAMES, flatten_validation_error
 
 Cause = Literal[
     "pneumatic_lag",
@@ -133,7 +133,7 @@ def make_effect(cause: str, where: str, value: float) -> Effect:
         return Effect(cause=cause, where=where, value=value)
     except ValidationError as error:
         item = error.errors()[0]
-        msg = item["msg"].removeprefix("Value error, ")
+        msg = flatten_validation_error(error)[0].split(": ", 1)[-1]
         if item["loc"] and item["loc"][0] == "cause":
             msg = f"unknown effect '{cause}'; known: {', '.join(ESTIMATE_KEYS)}"
         raise EffectError(msg) from None

@@ -2,7 +2,7 @@
 
 The built-in default is the reference orthosis of docs/conventions.md (the paper's tables plus
 the project's geometry), shipped as ``controller/data/orthosis.toml``. A user's orthosis is a copy
-of that file with other numbers, loaded with :func:`load_params`; impossible values are refused
+of that file with other numbers, loaded with :func:`controller.runtime.files.load_params`; impossible values are refused
 with a :class:`ParameterError` that names each offending field and the reason.
 """
 
@@ -12,25 +12,14 @@ import hashlib
 import math
 import tomllib
 from functools import lru_cache
-from importlib import resources
-from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-MUSCLE_NAMES: tuple[str, ...] = (
-    "hip_flexor",
-    "hip_extensor",
-    "knee_flexor",
-    "knee_extensor",
-    "bi_flexor",
-    "bi_extensor",
-)
-JOINT_NAMES: tuple[str, ...] = ("hip", "knee")
-SEGMENTS: tuple[str, ...] = ("pelvis", "thigh", "shank")
-SCHEMA_VERSION = 1
+from controller.data import DEFAULT_PARAMS_FILE, packaged_text
+from controller.model.facts import JOINT_NAMES, MUSCLE_NAMES, SEGMENTS, flatten_validation_error
 
-DEFAULT_PARAMS_FILE = "orthosis.toml"
+SCHEMA_VERSION = 1
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -220,7 +209,7 @@ class OrthosisParams(_Strict):
             )
         # A muscle longer than its rest length would have negative contraction: outside the
         # characterized model and physically a slack or overstretched PAM.
-        from controller.geometry import MuscleGeometry  # local: geometry depends on this module
+        from controller.model.geometry import MuscleGeometry  # local: geometry depends on this module
 
         geometry = MuscleGeometry.from_params(self)
         longest = geometry.longest_paths_in_range(self.joints.hip_rom_rad, self.joints.knee_rom_rad)
@@ -239,18 +228,7 @@ class OrthosisParams(_Strict):
 
 
 def _format_validation_error(error: ValidationError, source: str) -> str:
-    parts = []
-    for item in error.errors():
-        loc = ".".join(str(p) for p in item["loc"])
-        msg = item["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, ") :]
-        if item["type"] == "extra_forbidden":
-            msg = "unknown key (not a parameter of this schema)"
-        elif item["type"] == "missing":
-            msg = "missing required key"
-        parts.append(f"{loc}: {msg}" if loc else msg)
-    return f"invalid parameters in {source}: " + "; ".join(parts)
+    return f"invalid parameters in {source}: " + "; ".join(flatten_validation_error(error))
 
 
 def params_from_dict(data: dict, source: str = "<dict>") -> OrthosisParams:
@@ -263,19 +241,11 @@ def params_from_dict(data: dict, source: str = "<dict>") -> OrthosisParams:
 
 def default_params_text() -> str:
     """The shipped default parameter file, verbatim (comments included)."""
-    return resources.files("controller").joinpath("data", DEFAULT_PARAMS_FILE).read_text(encoding="utf-8")
+    return packaged_text(DEFAULT_PARAMS_FILE)
 
 
-def load_params(path: str | Path | None = None) -> OrthosisParams:
-    """Load and validate a TOML parameter file; ``None`` loads the built-in reference orthosis."""
-    if path is None:
-        text, source = default_params_text(), "built-in defaults"
-    else:
-        source = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as error:
-            raise ParameterError(f"cannot read parameter file {source}: {error.strerror or error}") from None
+def params_from_toml(text: str, source: str = "<text>") -> OrthosisParams:
+    """Parse and validate the text of a TOML parameter file (``source`` names it in errors)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -291,4 +261,4 @@ def params_hash(params: OrthosisParams) -> str:
 @lru_cache(maxsize=1)
 def default_params() -> OrthosisParams:
     """The reference orthosis (cached; parameter objects are immutable)."""
-    return load_params(None)
+    return params_from_toml(default_params_text(), "built-in defaults")

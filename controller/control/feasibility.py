@@ -26,10 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.model import OrthosisModel
-from controller.pam import PressureFlag
-from controller.params import JOINT_NAMES, MUSCLE_NAMES
-from controller.trajectories import RefArrays, RefSample, Trajectory, TrajectoryError
+from controller.model.orthosis import OrthosisModel
+from controller.model.pam import PressureFlag
+from controller.model.facts import JOINT_NAMES, MUSCLE_NAMES
+from controller.control.trajectories import RefArrays, RefSample, Trajectory, TrajectoryError
 
 
 @dataclass
@@ -138,7 +138,7 @@ def check_trajectory(
 
 
 def _dry_run(trajectory: Trajectory, controller, t: np.ndarray, report: FeasibilityReport) -> None:
-    from controller.control import Measurement
+    from controller.interface.device import Measurement
 
     above = int(PressureFlag.ABOVE_REACH)
     controller.reset()

@@ -10,7 +10,7 @@ regulator output pressures. Per integration step of ``1 / plant_rate_hz`` (>= 1 
    half-width, smoothed as tanh(L_dot / 10 mm/s)), times a weakness factor, never negative.
 3. Joints: tau = R(q)^T F - viscous damping - Coulomb friction (smoothed as tanh(qd / 0.05 rad/s))
    - passive stiffness about the hanging posture.
-4. Rigid body: forward dynamics of controller/dynamics.py (extra point masses included),
+4. Rigid body: forward dynamics of controller/model/dynamics.py (extra point masses included),
    integrated by the midpoint rule (default) or classic RK4, pressures held over the step.
 5. Hard end stops: a joint reaching a stop stays there and loses its velocity into the stop
    (a perfectly inelastic contact). The stop's reaction acts on that joint alone: while a joint
@@ -21,7 +21,7 @@ Sensors read th + offset + Gaussian noise (seeded).
 
 :class:`Plant` is one rig in plain Python floats (the live simulator); :class:`BatchPlant` runs
 B parameter variants at once on numpy arrays (replays for the diagnosis, parameter sweeps). Both
-use the right-hand side compiled by controller/compiled.py for the same :class:`PlantModel`.
+use the right-hand side compiled by controller/sim/compiled.py for the same :class:`PlantModel`.
 """
 
 from __future__ import annotations
@@ -32,15 +32,14 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from controller.compiled import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S, compile_stepper
-from controller.dynamics import LegDynamics
-from controller.effects import Effect
-from controller.geometry import MuscleGeometry
-from controller.pam import PamModel
-from controller.params import JOINT_NAMES, MUSCLE_NAMES, OrthosisParams
+from controller.sim.compiled import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S, compile_stepper
+from controller.model.dynamics import LegDynamics
+from controller.sim.effects import Effect
+from controller.model.geometry import MuscleGeometry
+from controller.model.pam import PamModel
+from controller.model.facts import HANGING_POSTURE_RAD, JOINT_NAMES, MUSCLE_NAMES, N_MUSCLES
+from controller.model.params import OrthosisParams
 
-HANGING_POSTURE_RAD = (math.pi / 2.0, 0.0)
-N_MUSCLES = len(MUSCLE_NAMES)
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.kinematics import ankle_path_m
-from controller.logs import read_log
-from controller.params import OrthosisParams, load_params
-from controller.session import SessionConfig, SessionError, TrajectorySpec, run_session
+from controller.model.kinematics import ankle_path_m
+from controller.runtime.logs import read_log
+from controller.model.params import OrthosisParams
+from controller.runtime.files import load_params
+from controller.runtime.session import SessionConfig, SessionError, TrajectorySpec, run_session
 
 CONTROLLER_VARIANTS: tuple[tuple[str, bool], ...] = (
     ("paper", False), ("paper", True), ("allocation", False), ("allocation", True),

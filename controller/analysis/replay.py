@@ -12,10 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.effects import Effect
-from controller.logs import SessionLog
-from controller.params import OrthosisParams
-from controller.plant import BatchPlant, BatchResult, PlantModel
+from controller.sim.effects import Effect
+from controller.runtime.logs import SessionLog
+from controller.model.params import OrthosisParams
+from controller.sim.plant import BatchPlant, BatchResult, PlantModel
 
 
 @dataclass

@@ -1,0 +1,56 @@
+"""Reading the user's files: parameter files and recorded walks (the pure layers parse text).
+
+Every failure is a one-line error naming the file and the reason (ParameterError,
+TrajectoryError), never a traceback.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+from controller.control.recorded import Recording, RecordedTrajectory, parse_recording
+from controller.control.trajectories import TrajectoryError
+from controller.model.params import OrthosisParams, ParameterError, default_params, params_from_toml
+
+
+def load_params(path: str | Path | None = None) -> OrthosisParams:
+    """Load and validate a TOML parameter file; ``None`` gives the built-in reference orthosis."""
+    if path is None:
+        return default_params()
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as error:
+        raise ParameterError(f"cannot read parameter file {source}: {error.strerror or error}") from None
+    return params_from_toml(text, source)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recorded walk (shared FORMATS.md, "Recorded trajectory") into the orthosis convention.
+
+    Raises TrajectoryError with a one-line message for a missing or unreadable file, missing
+    columns, a non-numeric, empty, NaN or infinite value (column, line, row and time named), a
+    time that does not strictly increase (row named) and fewer than 3 samples.
+    """
+    path = Path(path)
+    name = path.name
+    try:
+        # utf-8-sig: spreadsheet exports often start with a byte-order mark.
+        with path.open("r", newline="", encoding="utf-8-sig") as handle:
+            return parse_recording(csv.reader(handle), name)
+    except FileNotFoundError:
+        raise TrajectoryError(f"recording file not found: {path}") from None
+    except UnicodeDecodeError as exc:
+        raise TrajectoryError(f"recording {name} is not a UTF-8 text CSV file ({exc.reason})") from None
+    except csv.Error as exc:
+        raise TrajectoryError(f"recording {name} is not a valid CSV file: {exc}") from None
+    except OSError as exc:
+        raise TrajectoryError(f"cannot read recording {path}: {exc.strerror or exc}") from None
+
+
+def recorded_trajectory_from_file(path: str | Path, period_s: float | None = None,
+                                  harmonics: int | None = None) -> RecordedTrajectory:
+    """A recorded walk from a motion-lab CSV file, fitted and ready to replay."""
+    return RecordedTrajectory.from_recording(read_recording(path), period_s, harmonics)
