@@ -208,6 +208,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------- main
+# Commands that live in modules of their own: each module has ``register(sub, with_params)``,
+# which adds its sub-parser(s) and sets ``func``. Their imports at module level stay light (the
+# heavy ones go inside the handlers), so that ``airgait --help`` stays fast.
+COMMAND_MODULES: tuple[str, ...] = ()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="airgait", description="AIRGAIT control studio: model, controllers and simulator.")
     parser.add_argument("--version", action="version", version="airgait 0.1.0")
@@ -266,6 +272,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
     p.add_argument("--no-figures", action="store_true")
     p.set_defaults(func=cmd_validate)
+
+    import importlib
+
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub, with_params)
     return parser
 
 
