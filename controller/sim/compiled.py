@@ -33,9 +33,8 @@ import numpy as np
 
 from controller.model.facts import HANGING_HIP_RAD, N_MUSCLES
 from controller.model.geometry import PELVIS, SHANK, THIGH
+from controller.sim.effects import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S
 
-HYSTERESIS_VELOCITY_M_S = 0.01
-COULOMB_VELOCITY_RAD_S = 0.05
 
 
 def _nonzero(value) -> bool:

@@ -32,9 +32,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from controller.sim.compiled import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S, compile_stepper
+from controller.sim.compiled import compile_stepper
 from controller.model.dynamics import LegDynamics
-from controller.sim.effects import Effect
+from controller.sim.effects import Effect, coulomb_torque_nm, hysteresis_force_n
 from controller.model.geometry import MuscleGeometry
 from controller.model.pam import PamModel
 from controller.model.facts import HANGING_POSTURE_RAD, JOINT_NAMES, MUSCLE_NAMES, N_MUSCLES
@@ -167,13 +167,13 @@ def reference_accel(model: PlantModel, q1: float, q2: float, v1: float, v2: floa
     for i in range(N_MUSCLES):
         f = model.pam.polynomial_n(p[i], g.contraction[i])
         lengthening_m_s = -(g.moment_arm_hip_m[i] * v1 + g.moment_arm_knee_m[i] * v2)
-        f += model.hysteresis_n[i] * math.tanh(lengthening_m_s / HYSTERESIS_VELOCITY_M_S)
+        f += hysteresis_force_n(model.hysteresis_n[i], lengthening_m_s)
         f = max(f, 0.0) * model.force_factor[i]
         forces.append(f)
         t1 += g.moment_arm_hip_m[i] * f
         t2 += g.moment_arm_knee_m[i] * f
-    t1 -= model.coulomb_nm[0] * math.tanh(v1 / COULOMB_VELOCITY_RAD_S)
-    t2 -= model.coulomb_nm[1] * math.tanh(v2 / COULOMB_VELOCITY_RAD_S)
+    t1 += coulomb_torque_nm(model.coulomb_nm[0], v1)
+    t2 += coulomb_torque_nm(model.coulomb_nm[1], v2)
     a1, a2 = model.dynamics.forward(q1, q2, v1, v2, t1, t2)
     return a1, a2, forces
 
