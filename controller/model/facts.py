@@ -41,5 +41,20 @@ def flatten_validation_error(error) -> list[str]:
             msg = "unknown key (not a parameter of this schema)"
         elif item["type"] == "missing":
             msg = "missing required key"
+        elif "input" in item and item["type"] != "value_error" and not isinstance(item["input"], (dict, list, tuple)):
+            msg += f" (got {_readable(item['input'])})"
         parts.append(f"{loc}: {msg}" if loc else msg)
     return parts
+
+
+def _readable(value) -> str:
+    """A value as a person typed it, short: numbers to 6 significant digits, what a
+    boolean or a string is said plainly, long text cut."""
+    if isinstance(value, bool):
+        return f"the boolean {str(value).lower()}"
+    if isinstance(value, (int, float)):
+        return f"{value:.6g}" if abs(value) < 1e16 or value != value or value in (math.inf, -math.inf) else f"{float(value):.3g}"
+    if isinstance(value, str):
+        text = value if len(value) <= 40 else value[:37] + "..."
+        return f"the string {text!r}"
+    return type(value).__name__
