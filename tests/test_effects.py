@@ -178,13 +178,11 @@ M1, M2 = 1.34, 0.97  # paper Table 3
     ("viscous_friction:hip=1.2", {"damping_nms_per_rad": (1.2, 0.1)}),  # the total, nominal replaced
     ("extra_mass:thigh=0.4", {"dynamics.thigh_mass_kg": M1 + 0.4}),
     ("extra_mass:shank=0.4", {"dynamics.shank_mass_kg": M2 + 0.4}),
-    ("extra_mass:shank=0.3,extra_mass:shank=0.2", {"dynamics.shank_mass_kg": M2 + 0.5}),  # masses add
     ("passive_stiffness:hip=3", {"stiffness_nm_per_rad": (3.0, 0.0)}),
     ("sensor_offset:knee=-0.02", {"sensor_offset_rad": (0.0, -0.02)}),
     ("muscle_weakness:knee_extensor=0.6", {"force_factor": {KNEE_EXTENSOR: 0.6}}),
     ("muscle_weakness=0.6", {"force_factor": (0.6,) * 6}),
     ("supply_limit=0.3", {"supply_mpa": 0.3}),
-    ("supply_limit=0.3,supply_limit=0.4", {"supply_mpa": 0.3}),  # the lower supply binds
 ])
 def test_build_applies_each_effect_to_its_field_and_only_there(params, spec, changes):
     nominal = PlantModel.build(params)
@@ -561,3 +559,17 @@ def test_supply_limit_makes_commands_above_it_act_as_commands_at_it(params, hold
     assert results[0][:, 2:].max() <= supply
     assert np.array_equal(results[0], results[1])
     assert np.array_equal(results[1], results[2])  # the supply acts only through the regulators
+
+
+@pytest.mark.parametrize("specs", [
+    ["extra_mass:shank=0.3,extra_mass:shank=0.2"],  # was summed
+    ["supply_limit=0.3", "supply_limit=0.4"],  # was the minimum
+    ["hysteresis=10", "hysteresis:hip_flexor=5"],  # was overwritten, order-dependent
+    ["sensor_offset:knee=0.01", "sensor_offset=0.02"],
+])
+def test_one_rule_for_repetition_a_cause_sets_one_value_per_target(specs):
+    with pytest.raises(EffectError, match="both set"):
+        parse_effects(specs)
+    # Different targets of one cause are not repeats.
+    assert len(parse_effects(["extra_mass:shank=0.3", "extra_mass:thigh=0.2", "hysteresis:hip_flexor=5",
+                              "hysteresis:bi_flexor=2"])) == 4

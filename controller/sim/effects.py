@@ -170,10 +170,38 @@ def parse_effect(text: str) -> Effect:
     return make_effect(cause.strip(), where.strip() or "all", value)
 
 
+def _targets(effect: Effect) -> tuple[str, ...]:
+    """The muscles, joints or segments an effect sets a value for."""
+    allowed = ALLOWED_WHERE[effect.cause]
+    if effect.where == "all" and len(allowed) > 1:
+        return allowed[1:]
+    return (effect.where,)
+
+
+def check_repeats(effects) -> None:
+    """The one rule for repetition: a cause sets ONE value per muscle, joint or segment.
+
+    An effect given twice for the same target, directly (``extra_mass:shank=1`` twice) or through
+    ``all`` (``hysteresis=10`` and ``hysteresis:hip_flexor=5``), is refused: nothing is summed or
+    silently overwritten. Give the value once (the sum, if two masses were meant)."""
+    seen: dict[tuple[str, str], Effect] = {}
+    for effect in effects:
+        for target in _targets(effect):
+            first = seen.get((effect.cause, target))
+            if first is not None:
+                raise EffectError(
+                    f"effects {first.spec()} and {effect.spec()} both set {effect.cause} on {target}; "
+                    f"give each {effect.cause} value once"
+                )
+            seen[(effect.cause, target)] = effect
+
+
 def parse_effects(texts: list[str] | tuple[str, ...]) -> tuple[Effect, ...]:
+    """Parse effects (each text may hold several, comma-separated); repeats are refused (check_repeats)."""
     out: list[Effect] = []
     for text in texts:
         for part in text.split(","):
             if part.strip():
                 out.append(parse_effect(part.strip()))
+    check_repeats(out)
     return tuple(out)
