@@ -24,6 +24,9 @@ def load_params(path: str | Path | None = None) -> OrthosisParams:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as error:
         raise ParameterError(f"cannot read parameter file {source}: {error.strerror or error}") from None
+    except UnicodeDecodeError as error:
+        raise ParameterError(f"parameter file {source} is not UTF-8 text (byte 0x{error.object[error.start]:02x} "
+                             f"at position {error.start}); save it as UTF-8 TOML") from None
     return params_from_toml(text, source)
 
 

@@ -115,14 +115,21 @@ class LogWriter:
         """Write everything still queued, sync to disk and close. Raises a writer-thread error."""
         if self._file.closed:
             return
-        if self._threaded:
-            self._queue.put(None)
-            self._thread.join()
-        else:
-            self._write_buffer()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        try:
+            if self._threaded:
+                self._queue.put(None)
+                self._thread.join()
+            else:
+                self._write_buffer()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+        finally:  # a failed write (a full disk) must not leave the file open
+            if not self._file.closed:
+                try:
+                    self._file.close()
+                except OSError:
+                    pass
         if self._error is not None:
             raise LogError(f"writing {self.path} failed: {self._error}")
 
@@ -191,6 +198,16 @@ def _ends_with_newline(path: Path) -> bool:
 def read_log(path: str | Path) -> SessionLog:
     """Read a session log (log.csv, or a session folder holding one)."""
     path = Path(path)
+    try:
+        return _read_log(path)
+    except UnicodeDecodeError as error:
+        raise LogError(f"session log {path} is not UTF-8 text (byte 0x{error.object[error.start]:02x} "
+                       f"at position {error.start}): not a log.csv") from None
+    except csv.Error as error:
+        raise LogError(f"session log {path} is not a valid CSV file: {error}") from None
+
+
+def _read_log(path: Path) -> SessionLog:
     if path.is_dir():
         path = path / "log.csv"
     try:
@@ -250,6 +267,13 @@ def read_log(path: str | Path) -> SessionLog:
     if meta_path.exists():
         try:
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as error:
+        except OSError as error:
+            raise LogError(f"cannot read session meta {meta_path}: {error.strerror or error}") from None
+        except UnicodeDecodeError as error:
+            raise LogError(f"session meta {meta_path} is not UTF-8 text (byte 0x{error.object[error.start]:02x} "
+                           f"at position {error.start})") from None
+        except (json.JSONDecodeError, RecursionError) as error:
             raise LogError(f"session meta {meta_path} is not valid JSON: {error}") from None
+        if not isinstance(meta, dict):
+            raise LogError(f"session meta {meta_path} is not a JSON object")
     return SessionLog(path=path, columns=columns, meta=meta)

@@ -9,6 +9,7 @@ possible (batch) or paced in real time, and writes ``<out>/<session_id>/log.csv`
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import math
 import secrets
@@ -27,7 +28,7 @@ from controller.devices.simulated import SimulatedDevice
 from controller.interface.device import Device
 from controller.sim.effects import Effect, EffectError, parse_effects
 from controller.control.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
-from controller.runtime.logs import LogWriter, write_meta
+from controller.runtime.logs import LogError, LogWriter, write_meta
 from controller.runtime.loop import ControlLoop, FastPacer, LoopResult, LoopSample, RealTimePacer, StopSignal
 from controller.control.metrics import DEFAULT_SETTLE_S, TrackingMetrics, time_to_reach_s, tracking_metrics
 from controller.model.orthosis import OrthosisModel
@@ -39,6 +40,20 @@ from controller.control.trajectories import SineTrajectory, SquareTrajectory, Tr
 
 class SessionError(ValueError):
     """A session that cannot start; the message says why (one line)."""
+
+
+class SessionRecordError(RuntimeError):
+    """A session that ran but whose record could not be completed (a full disk); one line."""
+
+
+def _close_log(log: LogWriter) -> str | None:
+    """Close the log; a failure (a full disk) is returned as a reason, not raised, so that
+    meta.json can still say how the session ended."""
+    try:
+        log.close()
+    except (OSError, LogError) as error:
+        return f"writing {log.path} failed: {getattr(error, 'strerror', None) or error}"
+    return None
 
 
 class TrajectorySpec(BaseModel):
@@ -84,12 +99,12 @@ class SessionConfig(BaseModel):
     base_force_n: float | None = Field(default=None, ge=0.0, le=1000.0)
     rate_hz: float | None = Field(default=None, ge=10.0, le=5000.0)
     duration_s: float = Field(default=20.0, gt=0.0, le=24 * 3600.0)
-    seed: int = 0
+    seed: int = Field(default=0, ge=0, le=2**32 - 1)
     effects: list[str] = Field(default_factory=list, description="cause[:where]=value, as on the command line")
     params_file: str | None = None
     scale_to_fit: bool = False
     settle_s: float = Field(default=DEFAULT_SETTLE_S, ge=0.0)
-    name: str | None = Field(default=None, description="session folder name; default: time and kind")
+    name: str | None = Field(default=None, max_length=100, description="session folder name; default: time and kind")
 
     @field_validator("effects")
     @classmethod
@@ -259,7 +274,10 @@ def run_session(
         result = loop.run()
     finally:
         device.close()
-        log.close()
+        log_failure = _close_log(log)
+    if log_failure:  # a full disk: the run failed; meta.json says so (and why it stopped before)
+        before = f"; the run itself ended {result.ended}" + (f": {result.reason}" if result.reason else "")
+        result = dataclasses.replace(result, ended="failed", reason=log_failure + before)
     arrays = recorder.arrays()
     metrics = None
     extra: dict = {}
@@ -293,5 +311,11 @@ def run_session(
         metrics=metrics.as_dict() if metrics else None,
         **({"extra_metrics": extra} if extra else {}),
     )
-    write_meta(folder / "meta.json", meta)
+    try:
+        write_meta(folder / "meta.json", meta)
+    except OSError as error:
+        raise SessionRecordError(
+            f"the session ended {result.ended}" + (f" ({result.reason})" if result.reason else "")
+            + f", but {folder / 'meta.json'} could not be updated ({error.strerror or error}): it still says running"
+        ) from None
     return SessionResult(session_id, folder, result, metrics, extra, meta, arrays)
