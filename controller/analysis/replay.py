@@ -119,7 +119,7 @@ def check_replayable(log: SessionLog, params: OrthosisParams) -> float:
         i = int(np.argmax(off))
         raise ReplayError(
             f"session log {name}: rows are not one control period ({period * 1000:.4g} ms) apart: "
-            f"{dt[i] * 1000:.4g} ms from time_s = {t[i]:.6g} s to {t[i + 1]:.6g} s (row {i + 2}); "
+            f"{dt[i] * 1000:.4g} ms from time_s = {t[i]:.6g} s to {t[i + 1]:.6g} s (lines {i + 2}-{i + 3}); "
             f"a replay needs one row per control period"
         )
     lo, hi = params.pneumatics.pressure_min_mpa, params.pneumatics.pressure_max_mpa
@@ -129,7 +129,7 @@ def check_replayable(log: SessionLog, params: OrthosisParams) -> float:
         row, muscle = (int(v) for v in np.argwhere(bad)[0])
         raise ReplayError(
             f"session log {name}: p_cmd_{MUSCLE_NAMES[muscle]}_mpa is {commands[row, muscle]:.4g} MPa at time_s = "
-            f"{t[row]:.6g} s (row {row + 2}), outside the regulators' range {lo:g}..{hi:g} MPa"
+            f"{t[row]:.6g} s (line {row + 2}), outside the regulators' range {lo:g}..{hi:g} MPa"
         )
     for joint, stops in (("hip", params.joints.hip_end_stops_rad), ("knee", params.joints.knee_end_stops_rad)):
         angle = log[f"{joint}_rad"]
@@ -137,7 +137,7 @@ def check_replayable(log: SessionLog, params: OrthosisParams) -> float:
         if np.any(out):
             row = int(np.argmax(out))
             raise ReplayError(
-                f"session log {name}: {joint}_rad is {angle[row]:.4g} rad at time_s = {t[row]:.6g} s (row {row + 2}), "
+                f"session log {name}: {joint}_rad is {angle[row]:.4g} rad at time_s = {t[row]:.6g} s (line {row + 2}), "
                 f"beyond the orthosis's end stops {stops[0]:.3f}..{stops[1]:.3f} rad (radians in the orthosis "
                 f"convention of docs/conventions.md?)"
             )

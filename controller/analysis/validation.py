@@ -137,11 +137,50 @@ def _row(rows: list[dict], test: str, controller: str) -> dict | None:
     return next((r for r in rows if r["test"] == test and r["controller"] == controller), None)
 
 
+def _measured(rows: list[dict], test: str, keys: tuple[str, ...]) -> dict | None:
+    """The paper controller's row of a test if it ran and every value asked for is a finite
+    number; None otherwise (a refused or aborted session, a NaN metric)."""
+    r = _row(rows, test, "paper")
+    if r is None or r.get("ended") != "completed":
+        return None
+    values = [r.get(k) for k in keys]
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        return None
+    return r
+
+
+def _not_measured(rows: list[dict], test: str, statement: str, criterion: str) -> dict:
+    r = _row(rows, test, "paper")
+    how = "not run" if r is None else (f"session {r.get('ended')}" + (f": {r['reason']}" if r.get("reason") else "")
+                                       if r.get("ended") != "completed" else "a metric is not a finite number")
+    return {"statement": statement, "measured": f"no measurement ({how})", "criterion": criterion, "agrees": False}
+
+
 def paper_verdicts(rows: list[dict], params: OrthosisParams) -> list[dict]:
-    """Where the simulated paper controller agrees with the paper's statements (section 5)."""
+    """Where the simulated paper controller agrees with the paper's statements (section 5).
+
+    A statement whose session was refused, aborted or gave a non-finite metric does not agree
+    (it is listed, saying why): a verdict is never computed from a missing value or a NaN."""
     out = []
     tau = params.pneumatics.time_constant_s
-    r = _row(rows, "sine_1hz", "paper")
+    checks = [
+        ("sine_1hz", ("delay_hip_s", "delay_knee_s", "amplitude_ratio_hip", "amplitude_ratio_knee"),
+         "at 1 Hz the orthosis follows with a delay but reaches the sine's minima and maxima",
+         "delay within 0.5..2 x the regulator lag, amplitude >= 90 %"),
+        ("square_0.5hz", ("time_to_reach_s",), "square 0.5 Hz: mean time to reach the input 0.1 s",
+         "within a factor 2 of 0.1 s"),
+        ("walk_2s", ("rmse_hip_rad", "rmse_knee_rad", "delay_hip_s", "delay_knee_s"),
+         "the recorded walk (2 s cycle) is followed with good accuracy", "joint RMSE <= 3 deg"),
+        ("walk_2s", ("ankle_path_deviation_m", "ankle_rmse_m"), "the ankle path of the walk is well followed",
+         "RMS distance to the input path <= 10 mm"),
+        ("sine_0.1hz", ("rmse_hip_rad", "rmse_knee_rad"),
+         "(project requirement) paper controller at 0.1 Hz within 0.02 rad RMSE per joint", "<= 0.02 rad"),
+    ]
+    ran = {r["test"] for r in rows}
+    for test, keys, statement, criterion in checks:
+        if test in ran and _measured(rows, test, keys) is None:
+            out.append(_not_measured(rows, test, statement, criterion))
+    r = _measured(rows, "sine_1hz", checks[0][1])
     if r:
         delay = max(r["delay_hip_s"], r["delay_knee_s"])
         amp = min(r["amplitude_ratio_hip"], r["amplitude_ratio_knee"])
@@ -150,14 +189,14 @@ def paper_verdicts(rows: list[dict], params: OrthosisParams) -> list[dict]:
                     "measured": f"delay hip {r['delay_hip_s']:.3f} s, knee {r['delay_knee_s']:.3f} s "
                                 f"(regulator lag {tau} s); amplitude {100 * amp:.0f} % of the input",
                     "criterion": "delay within 0.5..2 x the regulator lag, amplitude >= 90 %", "agrees": ok})
-    r = _row(rows, "square_0.5hz", "paper")
-    if r and "time_to_reach_s" in r:
+    r = _measured(rows, "square_0.5hz", checks[1][1])
+    if r:
         reach = r["time_to_reach_s"]
         ok = math.isfinite(reach) and 0.05 <= reach <= 0.2
         out.append({"statement": "square 0.5 Hz: mean time to reach the input 0.1 s",
                     "measured": f"{reach:.3f} s after the shaped input reaches 90 % of its step",
                     "criterion": "within a factor 2 of 0.1 s", "agrees": ok})
-    r = _row(rows, "walk_2s", "paper")
+    r = _measured(rows, "walk_2s", checks[2][1])
     if r:
         ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= math.radians(3.0)
         out.append({"statement": "the recorded walk (2 s cycle) is followed with good accuracy",
@@ -165,12 +204,14 @@ def paper_verdicts(rows: list[dict], params: OrthosisParams) -> list[dict]:
                                 f"{math.degrees(r['rmse_knee_rad']):.2f} deg (delay hip "
                                 f"{1000 * r['delay_hip_s']:.0f} ms, knee {1000 * r['delay_knee_s']:.0f} ms)",
                     "criterion": "joint RMSE <= 3 deg", "agrees": ok})
+    r = _measured(rows, "walk_2s", checks[3][1])
+    if r:
         ok = r["ankle_path_deviation_m"] <= 0.01
         out.append({"statement": "the ankle path of the walk is well followed",
                     "measured": f"path deviation {1000 * r['ankle_path_deviation_m']:.1f} mm RMS from the input path "
                                 f"(time-aligned error {1000 * r['ankle_rmse_m']:.1f} mm)",
                     "criterion": "RMS distance to the input path <= 10 mm", "agrees": ok})
-    r = _row(rows, "sine_0.1hz", "paper")
+    r = _measured(rows, "sine_0.1hz", checks[4][1])
     if r:
         ok = max(r["rmse_hip_rad"], r["rmse_knee_rad"]) <= 0.02
         out.append({"statement": "(project requirement) paper controller at 0.1 Hz within 0.02 rad RMSE per joint",

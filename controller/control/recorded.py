@@ -124,6 +124,36 @@ def _short(token: str) -> str:
     return repr(text)
 
 
+# A walk moves the hip through ~40 deg of flexion and the knee through ~60 deg (shared
+# REFERENCE.md, Winter's normative gait). A _deg column whose every value lies within
+# +-RADIAN_LOOKALIKE_DEG and that moves less than MIN_WALK_MOTION_DEG holds radians; a _rad
+# column beyond +-MAX_FLEXION_RAD holds degrees. No joint of the orthosis flexes past 180 deg.
+MIN_WALK_MOTION_DEG = 5.0
+RADIAN_LOOKALIKE_DEG = 3.2
+MAX_FLEXION_RAD = math.pi
+
+
+def _check_units(name: str, column: str, data: np.ndarray, unit: str) -> None:
+    """Refuse a column whose numbers are plainly in the other unit (message in the file's units)."""
+    low, high = float(np.min(data)), float(np.max(data))
+    if unit == "deg":
+        if max(abs(low), abs(high)) <= RADIAN_LOOKALIKE_DEG and high - low < MIN_WALK_MOTION_DEG:
+            raise TrajectoryError(
+                f"recording {name}: {column} moves only {high - low:.2g} deg ({low:.3g} to {high:.3g}), far less "
+                f"than a walk (tens of degrees); these look like radians: name the column "
+                f"{column.removesuffix('_deg')}_rad, or convert to degrees"
+            )
+        if max(abs(low), abs(high)) > 180.0:
+            raise TrajectoryError(f"recording {name}: {column} reaches {low if abs(low) > abs(high) else high:.4g} deg; "
+                                  f"no joint flexes past 180 deg")
+    elif max(abs(low), abs(high)) > MAX_FLEXION_RAD:
+        raise TrajectoryError(
+            f"recording {name}: {column} reaches {low if abs(low) > abs(high) else high:.4g} rad "
+            f"({math.degrees(low if abs(low) > abs(high) else high):.0f} deg); these look like degrees: name the "
+            f"column {column.removesuffix('_rad')}_deg"
+        )
+
+
 def parse_recording(reader, name: str) -> Recording:
     """Parse CSV rows (an iterator of lists of cells, header first) of a recording named ``name``."""
     header = next(reader, None)
@@ -204,6 +234,8 @@ def parse_recording(reader, name: str) -> Recording:
     time_s = np.array(values[0])
     hip_flexion = np.array(values[1])
     knee_flexion = np.array(values[2])
+    for (column, _), data, joint in zip(wanted[1:], (hip_flexion, knee_flexion), ("hip", "knee")):
+        _check_units(name, column, data, units[joint])
     if units["hip"] == "deg":
         hip_flexion = np.radians(hip_flexion)
     if units["knee"] == "deg":
