@@ -153,8 +153,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {readable_numbers(' '.join(message.split()))}\n")
 
 
+def _cut(text: str, limit: int = 40) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _number(text: str, ok, requirement: str) -> float:
-    shown = readable_numbers(text if len(text) <= 40 else text[:37] + "...")
+    shown = _cut(readable_numbers(text))
     try:
         value = float(text)
     except ValueError:
@@ -178,7 +182,7 @@ def _finite(text: str) -> float:
 
 def _integer(low: int, high: int, what: str):
     def parse(text: str) -> int:
-        shown = readable_numbers(text if len(text) <= 40 else text[:37] + "...")
+        shown = _cut(readable_numbers(text))
         try:
             value = int(text)
         except ValueError:
