@@ -53,7 +53,9 @@ def _readable(value) -> str:
     if isinstance(value, bool):
         return f"the boolean {str(value).lower()}"
     if isinstance(value, (int, float)):
-        return f"{value:.6g}" if abs(value) < 1e16 or value != value or value in (math.inf, -math.inf) else f"{float(value):.3g}"
+        if isinstance(value, int) and abs(value) >= 10**16:  # may not even fit a float
+            return f"an integer of {len(str(abs(value)))} digits"
+        return f"{value:.6g}"
     if isinstance(value, str):
         text = value if len(value) <= 40 else value[:37] + "..."
         return f"the string {text!r}"
