@@ -216,7 +216,7 @@ def check(argv: list[str]) -> None:
     assert after == box.before, (argv, sorted(set(after) ^ set(box.before)))
 
 
-PROPERTY = settings(max_examples=60, deadline=None, derandomize=True,
+PROPERTY = settings(max_examples=int(os.environ.get("AIRGAIT_FUZZ", 60)), deadline=None, derandomize=os.environ.get("AIRGAIT_FUZZ") is None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -226,7 +226,7 @@ def test_quick_commands_hold_the_promise(argv):
     check(argv)
 
 
-@settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(os.environ.get("AIRGAIT_FUZZ", 40)), deadline=None, derandomize=os.environ.get("AIRGAIT_FUZZ") is None, suppress_health_check=[HealthCheck.too_slow])
 @given(simulate_argv())
 def test_simulate_holds_the_promise(argv):
     if argv[2] == "walk":  # the recorded kind with a user's file
@@ -234,7 +234,7 @@ def test_simulate_holds_the_promise(argv):
     check(argv)
 
 
-@settings(max_examples=30, deadline=None, derandomize=True)
+@settings(max_examples=30, deadline=None, derandomize=os.environ.get("AIRGAIT_FUZZ") is None)
 @given(st.lists(st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=12), max_size=6))
 def test_arbitrary_words_hold_the_promise(words):
     check(words)
