@@ -427,3 +427,72 @@ def test_refusals_carry_readable_numbers(capsys, tmp_path):
                  ["model", "--q", "1" + "0" * 300, "0"]):
         code, _, err = run(capsys, *argv)
         assert code == 2 and not re.search(r"\d{20}", err), err
+
+
+# ------------------------------------------------------------------ the boundary itself
+def test_the_boundary_wraps_command_modules_and_lets_bugs_through(capsys, monkeypatch, tmp_path):
+    import sys
+    import types
+
+    import app.cli as cli
+
+    module = types.ModuleType("fake_cli")
+
+    def register(sub, with_params):
+        p = with_params(sub.add_parser("fake"))
+        p.add_argument("what")
+        p.set_defaults(func=handler)
+
+    def handler(args):
+        if args.what == "oserror":
+            open(tmp_path / "no" / "such" / "file")
+        if args.what == "own":
+            raise module.FakeError("the fake input is wrong")
+        if args.what == "ended":
+            raise cli.RunEndedBadly("the run stopped: pump lost")
+        if args.what == "interrupt":
+            raise KeyboardInterrupt
+        if args.what == "bug":
+            raise ValueError("a bug")
+        print(json.dumps({"ok": True}))
+        return 0
+
+    module.FakeError = type("FakeError", (Exception,), {})
+    module.register = register
+    module.EXPECTED_ERRORS = ("fake_cli:FakeError",)
+    monkeypatch.setitem(sys.modules, "fake_cli", module)
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("fake_cli",))
+    monkeypatch.setattr(cli, "EXPECTED_ERRORS", list(cli.EXPECTED_ERRORS))
+    one_line_error(capsys, "fake", "oserror", needles=("no/such/file", "no such file"))
+    one_line_error(capsys, "fake", "own", needles=("fake input is wrong",))
+    one_line_error(capsys, "fake", "interrupt", needles=("interrupted",))
+    code, _, err = run(capsys, "fake", "ended")
+    assert code == 1 and err.strip() == "airgait fake: the run stopped: pump lost"
+    assert run(capsys, "fake", "fine")[0] == 0
+    with pytest.raises(ValueError, match="a bug"):
+        main(["fake", "bug"])
+
+
+def test_help_stays_fast_and_imports_nothing_heavy():
+    import subprocess
+    import sys
+
+    probe = ("import sys, app.cli as c\n"
+             "try:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in ('numpy', 'scipy', 'pydantic', 'matplotlib') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip().splitlines()[-1] == "[]", done.stdout + done.stderr
+
+
+def test_a_refused_recorded_walk_is_explained_in_the_files_degrees_and_clock(capsys, tmp_path):
+    t = np.arange(0, 3.3, 0.01)
+    path = tmp_path / "big.csv"
+    path.write_text("time_s,hip_flexion_deg,knee_flexion_deg\n" + "".join(
+        f"{x:.2f},{20 + 40 * math.sin(2 * math.pi * x / 1.1):.3f},{30 - 25 * math.cos(2 * math.pi * x / 1.1):.3f}\n"
+        for x in t))
+    line = one_line_error(capsys, "simulate", "--trajectory", "recorded", "--file", path, "--duration", "2",
+                          "--out", tmp_path / "o", needles=("big.csv",))
+    # The file's hip flexion peaks at 20 + 40 = 60 deg a quarter cycle (0.275 s) in.
+    found = re.search(r"hip flexion ([0-9.]+) deg at ([0-9.]+) s of big.csv", line)
+    assert found, line
+    assert abs(float(found.group(1)) - 60.0) < 1.0 and abs(float(found.group(2)) - 0.275) < 0.02

@@ -628,6 +628,24 @@ class RecordedTrajectory(Trajectory):
         out += positions + velocities + accelerations
         return RefArrays(*out)
 
+    def in_file_terms(self, joint: str, time_s: float, rom_rad: tuple[float, float] | None = None) -> str:
+        """A point of the replay said in the recording's own terms: clinical flexion in the file's
+        unit (degrees unless its columns were radians) and the recording's clock, with the
+        range of motion in the same terms (for messages about a recorded walk)."""
+        c = self.cycle
+        ref = self.sample(time_s)
+        q = ref.hip_rad if joint == "hip" else ref.knee_rad
+        to_flexion = (lambda v: 0.5 * math.pi - v) if joint == "hip" else (lambda v: v)
+        degrees = c.angle_unit != "rad"
+        shown = (lambda v: f"{math.degrees(v):.1f} deg") if degrees else (lambda v: f"{v:.3f} rad")
+        phase = (time_s / self._period_s) % 1.0
+        file_time = c.start_time_s + phase * c.period_s
+        text = f"{joint} flexion {shown(to_flexion(q))} at {file_time:.2f} s of {c.source}"
+        if rom_rad is not None:
+            lo, hi = sorted((to_flexion(rom_rad[0]), to_flexion(rom_rad[1])))
+            text += f"; the orthosis allows {shown(lo)} to {shown(hi)} of {joint} flexion"
+        return text
+
     def describe(self) -> dict:
         c = self.cycle
         return {

@@ -163,7 +163,10 @@ def prepare(config: SessionConfig, params: OrthosisParams | None = None) -> Prep
     except (TrajectoryError, ValueError) as error:
         raise SessionError(str(error)) from None
     if not report.ok:
-        raise SessionError(f"trajectory refused: {report.first_message()} (ask to scale it to fit, or change it)")
+        first, terms = report.problems[0], ""
+        if first.joint in ("hip", "knee") and hasattr(trajectory, "in_file_terms"):  # a recorded walk: its units
+            terms = f" [{trajectory.in_file_terms(first.joint, first.time_s, params.joints.rom_rad[first.joint == 'knee'])}]"
+        raise SessionError(f"trajectory refused: {report.first_message()}{terms} (ask to scale it to fit, or change it)")
     return Prepared(config, params, model, trajectory, controller_for(trajectory), effects, rate, report)
 
 
