@@ -360,6 +360,22 @@ _SPEC_FIELDS = {"frequency": "frequency_hz", "hip_mean": "hip_mean_rad", "hip_am
                 "file": "file", "period": "period_s"}
 
 
+def _check_sine_angles(args: argparse.Namespace) -> None:
+    """Means and amplitudes are radians; one that no orthosis joint can reach but that would be
+    a sensible number of degrees was typed in degrees: refuse it saying so. (Everything else
+    outside the range of motion is refused by the feasibility check, with the times.)"""
+    from controller.model.facts import PAPER_SINE_RAD
+
+    full_turn = 2 * math.pi
+    for dest, flag in (("hip_mean", "--hip-mean"), ("knee_mean", "--knee-mean"),
+                       ("hip_amplitude", "--hip-amplitude"), ("knee_amplitude", "--knee-amplitude")):
+        value = getattr(args, dest)
+        if value is not None and abs(value) > full_turn:
+            hint = f"; {value:g} deg is {math.radians(value):.4g} rad" if abs(value) <= 360 else ""
+            raise CliError(f"{flag} {value:.6g} rad ({math.degrees(value):.4g} deg) is more than a full turn: "
+                           f"{flag} takes radians (default {PAPER_SINE_RAD[dest + '_rad']}){hint}")
+
+
 def _session_config(args: argparse.Namespace):
     from pydantic import ValidationError
 
@@ -378,6 +394,7 @@ def _session_config(args: argparse.Namespace):
         given[_SPEC_FIELDS[dest]] = value
     if kind in ("sine", "square"):
         given.setdefault("frequency_hz", DEFAULT_FREQUENCY_HZ)
+        _check_sine_angles(args)
     if args.name is not None:
         name = args.name
         if (not name or len(name) > 100 or name.startswith(".") or any(c in name for c in "/\\\0")
@@ -448,6 +465,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from controller.analysis.replay import replay_log, replay_setup
     from controller.runtime.logs import read_log
 
+    if args.use_params and not args.params:
+        raise CliError("--use-params needs --params FILE (the parameters to replay on)")
     log = read_log(args.session)
     setup = replay_setup(log, params_file=args.params, use_params=args.use_params, extra_effects=args.effects or [])
     result = replay_log(log, setup.params, [setup.effects])

@@ -496,3 +496,21 @@ def test_a_refused_recorded_walk_is_explained_in_the_files_degrees_and_clock(cap
     found = re.search(r"hip flexion ([0-9.]+) deg at ([0-9.]+) s of big.csv", line)
     assert found, line
     assert abs(float(found.group(1)) - 60.0) < 1.0 and abs(float(found.group(2)) - 0.275) < 0.02
+
+
+def test_sine_angles_typed_in_degrees_are_refused_saying_so(capsys, tmp_path):
+    line = one_line_error(capsys, *sim(tmp_path, "--hip-mean", "90"), needles=("--hip-mean", "radians"))
+    assert "90 deg is 1.571 rad" in line
+    one_line_error(capsys, *sim(tmp_path, "--knee-amplitude", "40"), needles=("--knee-amplitude",))
+    one_line_error(capsys, "replay", tmp_path, "--use-params", needles=("--use-params", "--params"))
+
+
+@pytest.mark.parametrize("changes, needle", [
+    ({"joints.knee_end_stops_rad": [-0.05, 130.0], "joints.knee_rom_rad": [0.0, 125.0]}, "knee_end_stops_rad"),
+    ({"links.thigh_mass_kg": 1e-9}, "links.thigh_mass_kg"),
+    ({"links.shank_length_m": 0.001, "links.shank_com_m": 0.0005}, "links.shank_length_m"),
+    ({"pneumatics.time_constant_s": 1e-9}, "time_constant_s"),
+])
+def test_more_parameters_that_validated_but_cannot_be_an_orthosis(changes, needle):
+    with pytest.raises(ParameterError, match=re.escape(needle)):
+        params_from_dict(_edited(**changes))

@@ -37,7 +37,13 @@ def Bounded(**limits) -> type:
 # Plausibility bounds: generous for any orthosis a person wears, yet they catch typed-wrong units
 # and nonsense (a 1e10 rad sensor noise, gravity of 1e308). Each is stated where it is used.
 MAX_SEGMENT_MASS_KG = 50.0  # a whole adult leg is ~17 % of body mass; an orthosis link is a few kg
+MIN_SEGMENT_MASS_KG = 0.05  # lighter than 50 g (with inertia below) the leg's mass matrix is near singular
+MIN_SEGMENT_INERTIA_KGM2 = 1e-5
 MAX_SEGMENT_LENGTH_M = 1.5
+MIN_SEGMENT_LENGTH_M = 0.05  # a child's shank is ~0.25 m
+# Knee: from 20 deg of hyperextension to 160 deg of flexion (a human knee flexes to ~140 deg).
+KNEE_STOP_LIMITS_RAD = (-0.35, 2.8)
+MIN_TIME_CONSTANT_S = 0.001  # proportional regulators take tens of ms; below 1 ms is a unit slip
 MAX_GRAVITY_MPS2 = 20.0  # 0 (a rig lying flat) up to twice the Earth's
 MAX_SENSOR_NOISE_RAD = 0.1  # 5.7 deg (1 sigma): a sensor noisier than that cannot run a session
 MAX_POINT_DISTANCE_M = 1.0  # an attachment point further than that from its joint is a typo
@@ -55,14 +61,14 @@ class _Strict(BaseModel):
 
 
 class Links(_Strict):
-    thigh_mass_kg: Bounded(gt=0.0, le=MAX_SEGMENT_MASS_KG)
-    shank_mass_kg: Bounded(gt=0.0, le=MAX_SEGMENT_MASS_KG)
-    thigh_inertia_kgm2: Positive
-    shank_inertia_kgm2: Positive
+    thigh_mass_kg: Bounded(ge=MIN_SEGMENT_MASS_KG, le=MAX_SEGMENT_MASS_KG)
+    shank_mass_kg: Bounded(ge=MIN_SEGMENT_MASS_KG, le=MAX_SEGMENT_MASS_KG)
+    thigh_inertia_kgm2: Bounded(ge=MIN_SEGMENT_INERTIA_KGM2)
+    shank_inertia_kgm2: Bounded(ge=MIN_SEGMENT_INERTIA_KGM2)
     thigh_com_m: Positive
     shank_com_m: Positive
-    thigh_length_m: Bounded(gt=0.0, le=MAX_SEGMENT_LENGTH_M)
-    shank_length_m: Bounded(gt=0.0, le=MAX_SEGMENT_LENGTH_M)
+    thigh_length_m: Bounded(ge=MIN_SEGMENT_LENGTH_M, le=MAX_SEGMENT_LENGTH_M)
+    shank_length_m: Bounded(ge=MIN_SEGMENT_LENGTH_M, le=MAX_SEGMENT_LENGTH_M)
     gravity_mps2: Bounded(ge=0.0, le=MAX_GRAVITY_MPS2) = 9.81
 
     @model_validator(mode="after")
@@ -149,7 +155,7 @@ class Muscle(_Strict):
 class Pneumatics(_Strict):
     pressure_min_mpa: Bounded(ge=0.0, le=0.5) = 0.0
     pressure_max_mpa: Bounded(gt=0.0, le=0.5) = 0.5
-    time_constant_s: Bounded(gt=0.0, le=5.0) = 0.05  # a regulator slower than 5 s cannot follow a walk
+    time_constant_s: Bounded(ge=MIN_TIME_CONSTANT_S, le=5.0) = 0.05  # a regulator slower than 5 s cannot follow a walk
     dead_time_s: Bounded(ge=0.0, le=1.0) = 0.0
 
     @model_validator(mode="after")
@@ -190,6 +196,12 @@ class Joints(_Strict):
         if self.hip_end_stops_rad[0] <= 0.0 or self.hip_end_stops_rad[1] >= math.pi:
             raise ValueError(
                 "hip_end_stops_rad: the thigh must stay below the hip (0 < hip angle < pi rad)"
+            )
+        lo, hi = KNEE_STOP_LIMITS_RAD
+        if self.knee_end_stops_rad[0] < lo or self.knee_end_stops_rad[1] > hi:
+            raise ValueError(
+                f"knee_end_stops_rad: {list(self.knee_end_stops_rad)} rad reaches beyond what a knee does "
+                f"({lo} to {hi} rad: 20 deg of hyperextension to 160 deg of flexion); radians, not degrees?"
             )
         return self
 
