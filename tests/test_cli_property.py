@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -169,7 +170,8 @@ class _Sandbox:
                 code = main(["simulate", "--duration", "0.5", "--frequency", "0.5", "--out", ".", "--name", "LOG",
                              "--effects", "extra_mass:shank=0.2"])
         assert code == 0
-        self.before = _tree(self.root)
+        self.log_csv = (self.root / "LOG" / "log.csv").read_bytes()
+        self.meta_json = (self.root / "LOG" / "meta.json").read_bytes()
 
     @contextlib.contextmanager
     def cwd(self):
@@ -183,7 +185,11 @@ class _Sandbox:
     def reset_out(self) -> None:
         import shutil
 
-        shutil.rmtree(self.root / "OUT", ignore_errors=True)
+        out = self.root / "OUT"
+        if out.is_dir():
+            shutil.rmtree(out)
+        elif out.exists():  # ``params --out OUT/`` writes a file named OUT
+            out.unlink()
 
 
 _SANDBOX: _Sandbox | None = None
@@ -196,9 +202,19 @@ def sandbox() -> _Sandbox:
     return _SANDBOX
 
 
-def check(argv: list[str]) -> None:
+def check(argv: list[str], generated: dict[str, bytes] | None = None) -> None:
+    """Run one argument list in the sandbox (with ``generated`` files written under GEN/ first)
+    and assert the promise."""
+    import shutil
+
     box = sandbox()
     box.reset_out()
+    shutil.rmtree(box.root / "GEN", ignore_errors=True)
+    for name, data in (generated or {}).items():
+        path = box.root / "GEN" / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    before = _tree(box.root)
     out, err = io.StringIO(), io.StringIO()
     with box.cwd(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(argv)  # a bug raises here: the example fails with its traceback
@@ -213,7 +229,9 @@ def check(argv: list[str]) -> None:
         json.loads(stdout, parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(f"{c} in JSON")))
     # Nothing written outside --out (the OUT folder): every other file is as it was.
     after = {k: v for k, v in _tree(box.root).items() if not (k == "OUT" or k.startswith("OUT/"))}
-    assert after == box.before, (argv, sorted(set(after) ^ set(box.before)))
+    assert after == before, (argv, sorted(set(after) ^ set(before)),
+                             [k for k in after if k in before and after[k] != before[k]])
+    shutil.rmtree(box.root / "GEN", ignore_errors=True)
 
 
 PROPERTY = settings(max_examples=int(os.environ.get("AIRGAIT_FUZZ", 60)), deadline=None, derandomize=os.environ.get("AIRGAIT_FUZZ") is None,
@@ -238,6 +256,108 @@ def test_simulate_holds_the_promise(argv):
 @given(st.lists(st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=12), max_size=6))
 def test_arbitrary_words_hold_the_promise(words):
     check(words)
+
+
+# ------------------------------------------------------------------ generated files
+TOML_VALUES = ["true", "false", '"1.34"', '""', "nan", "inf", "-inf", "1e308", "-1e308", "-1", "0", "0.0", "1",
+               "[]", "[1.0, 2.0]", "[1.0, true]", "{}", "9" * 400, "1979-05-27", "[[1]]", '"\u00e9"', "0.5"]
+_KEY_LINE = re.compile(rb"^([A-Za-z_]+) = (.+?)(\s+#.*)?$", re.M)
+
+
+@st.composite
+def parameter_file(draw) -> bytes:
+    """The default file with values replaced (any key, any TOML value), or bytes corrupted."""
+    text = default_params_text().encode()
+    lines = list(_KEY_LINE.finditer(text))
+    for _ in range(draw(st.integers(1, 3))):
+        m = draw(st.sampled_from(lines))
+        value = draw(st.one_of(st.sampled_from(TOML_VALUES),
+                               st.floats(allow_nan=False, allow_infinity=False).map(repr),
+                               st.integers(-10**30, 10**30).map(str)))
+        text = text.replace(m.group(0), m.group(1) + b" = " + value.encode(), 1)
+    if draw(st.integers(0, 4)) == 0:  # a few random bytes somewhere
+        at = draw(st.integers(0, len(text)))
+        text = text[:at] + draw(st.binary(min_size=1, max_size=8)) + text[at:]
+    return text
+
+
+@st.composite
+def recording_file(draw) -> bytes:
+    header = draw(st.sampled_from(["time_s,hip_flexion_deg,knee_flexion_deg", "time_s,hip_flexion_rad,knee_flexion_rad",
+                                   "TIME_S , Hip_Flexion_Deg,knee_flexion_deg,x", "time_s,hip_flexion_deg",
+                                   "time_s,time_s,hip_flexion_deg,knee_flexion_deg", ""]))
+    n = draw(st.integers(0, 400))
+    period = draw(st.sampled_from([1.1, 0.3, 5.0, 1e-3]))
+    dt = draw(st.sampled_from([0.01, 0.001, 0.1, 0.0]))
+    hip_amp = draw(st.sampled_from([20.0, 0.3, 0.0, 200.0, 1e300]))
+    t = np.arange(n) * dt
+    rows = [f"{x:.6g},{10 + hip_amp * np.sin(2 * np.pi * x / period):.6g},{30 - 25 * np.cos(2 * np.pi * x / period):.6g}"
+            for x in t]
+    if rows and draw(st.booleans()):
+        i = draw(st.integers(0, len(rows) - 1))
+        rows[i] = draw(st.sampled_from(["", "nan,1,2", "1,2", "a,b,c", "1,2,3,4,5", ",,", "\x00"]))
+    data = (header + "\n" + "\n".join(rows) + "\n").encode()
+    return data if draw(st.integers(0, 5)) else data.decode().encode("utf-16")
+
+
+@st.composite
+def session_log(draw, box) -> dict[str, bytes]:
+    lines = box.log_csv.decode().splitlines(keepends=True)
+    keep = draw(st.sampled_from([0, 1, 2, 3, 10, len(lines)]))
+    lines = lines[:keep] if keep else lines[:1]
+    if len(lines) > 3 and draw(st.booleans()):
+        i = draw(st.integers(1, len(lines) - 1))
+        cells = lines[i].rstrip("\n").split(",")
+        j = draw(st.integers(0, len(cells) - 1))
+        cells[j] = draw(st.sampled_from(["-3", "nan", "inf", "", "x", "1e300", "0.6", "300"]))
+        lines[i] = ",".join(cells) + "\n"
+    if len(lines) > 4 and draw(st.booleans()):
+        del lines[draw(st.integers(2, len(lines) - 2))]  # a gap
+    files = {"S/log.csv": "".join(lines).encode()}
+    meta = draw(st.sampled_from(["keep", "none", "binary", "list", "bad_params", "bad_effects", "truncated"]))
+    if meta == "keep":
+        files["S/meta.json"] = box.meta_json
+    elif meta == "binary":
+        files["S/meta.json"] = bytes(range(200, 256))
+    elif meta == "list":
+        files["S/meta.json"] = b"[1, 2, 3]"
+    elif meta == "truncated":
+        files["S/meta.json"] = box.meta_json[: len(box.meta_json) // 2]
+    elif meta in ("bad_params", "bad_effects"):
+        doc = json.loads(box.meta_json)
+        if meta == "bad_params":
+            doc["model"]["parameters"]["links"]["thigh_mass_kg"] = draw(st.sampled_from([True, "1", -1, None, 1e308]))
+        else:
+            doc["effects"] = draw(st.sampled_from([["hysteresis=5", "hysteresis=6"], "x", [1], ["nope=1"]]))
+        files["S/meta.json"] = json.dumps(doc).encode()
+    return files
+
+
+@settings(max_examples=int(os.environ.get("AIRGAIT_FUZZ", 40)), deadline=None,
+          derandomize=os.environ.get("AIRGAIT_FUZZ") is None, suppress_health_check=[HealthCheck.too_slow])
+@given(parameter_file(), st.sampled_from([["params", "--check", "GEN/p.toml"],
+                                          ["model", "--q", "1.5", "0.3", "--json", "--params", "GEN/p.toml"],
+                                          ["simulate", "--duration", "0.05", "--out", "OUT", "--params", "GEN/p.toml"]]))
+def test_generated_parameter_files_hold_the_promise(text, argv):
+    check(argv, {"p.toml": text})
+
+
+@settings(max_examples=int(os.environ.get("AIRGAIT_FUZZ", 30)), deadline=None,
+          derandomize=os.environ.get("AIRGAIT_FUZZ") is None, suppress_health_check=[HealthCheck.too_slow])
+@given(recording_file())
+def test_generated_recordings_hold_the_promise(data):
+    check(["simulate", "--trajectory", "recorded", "--file", "GEN/walk.csv", "--duration", "0.05", "--out", "OUT"],
+          {"walk.csv": data})
+
+
+@settings(max_examples=int(os.environ.get("AIRGAIT_FUZZ", 40)), deadline=None,
+          derandomize=os.environ.get("AIRGAIT_FUZZ") is None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_generated_session_logs_hold_the_promise(data):
+    files = data.draw(session_log(sandbox()))
+    extra = data.draw(st.sampled_from([[], ["--effects", "hysteresis=5"], ["--params", "good.toml"],
+                                       ["--params", "heavy.toml", "--use-params"]]))
+    check(["replay", "GEN/S", *extra], files)
 
 
 def test_real_processes_hold_the_promise(tmp_path):
