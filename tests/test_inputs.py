@@ -514,3 +514,11 @@ def test_sine_angles_typed_in_degrees_are_refused_saying_so(capsys, tmp_path):
 def test_more_parameters_that_validated_but_cannot_be_an_orthosis(changes, needle):
     with pytest.raises(ParameterError, match=re.escape(needle)):
         params_from_dict(_edited(**changes))
+
+
+@pytest.mark.parametrize("value", [2.225073858507e-311, 1e-300, 0.001])
+def test_a_microscopic_rest_length_is_refused_not_compiled(value):
+    # Found by the property test: a subnormal rest length made the compiled geometry kernel
+    # hold 1/rest = inf as a literal (a NameError).
+    with pytest.raises(ParameterError, match=r"muscles\.3\.rest_length_m"):
+        params_from_dict(_edited(**{"muscles.3.rest_length_m": value}))

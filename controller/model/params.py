@@ -139,7 +139,7 @@ class Muscle(_Strict):
     name: str
     origin: Attachment
     insertion: Attachment
-    rest_length_m: Bounded(gt=0.0, le=2 * MAX_SEGMENT_LENGTH_M)
+    rest_length_m: Bounded(ge=MIN_MUSCLE_LENGTH_M, le=2 * MAX_SEGMENT_LENGTH_M)
 
     @model_validator(mode="after")
     def _spans_a_joint(self) -> "Muscle":
