@@ -22,6 +22,10 @@ Every input has a defined answer inside the commanded pressure range, together w
   polynomial overflows). The minimum pressure (vent) is returned.
 * ``EXTRAPOLATED``: the contraction lies outside the characterized range [0, y_max].
 
+Where the force falls with pressure over the whole commanded range (no physical branch: possible
+only where a fitted surface is extrapolated, never for the paper's fit), the branch collapses to
+the minimum pressure (vent), as it already did for a concave or linear falling surface.
+
 Scalar functions are plain Python (they sit on the control path); ``*_array`` functions are
 the same mathematics vectorized with numpy. Tests hold the two to each other.
 """
@@ -101,7 +105,9 @@ class PamModel:
         lo, hi = self.pressure_min_mpa, self.pressure_max_mpa
         if a > 0.0:  # convex: rising above the vertex
             v = -b / (2.0 * a)
-            return (lo if v < lo else (hi if v > hi else v)), hi
+            if v >= hi:  # falling over the whole range (a fit's extrapolation): no branch, vent
+                return lo, lo
+            return (lo if v < lo else v), hi
         if a < 0.0:  # concave: rising below the vertex
             v = -b / (2.0 * a)
             return lo, (lo if v < lo else (hi if v > hi else v))
@@ -135,9 +141,11 @@ class PamModel:
         a = a4 + a7 * y
         b = a2 + y * (a5 + y * a8)
         with np.errstate(divide="ignore", invalid="ignore"):
-            v = np.clip(-b / (2.0 * a), lo, hi)
-        xs = np.where(a > 0.0, v, lo)
-        xe = np.where(a < 0.0, v, np.where((a == 0.0) & (b < 0.0), lo, hi))
+            v_raw = -b / (2.0 * a)
+            v = np.clip(v_raw, lo, hi)
+        none = (a > 0.0) & (v_raw >= hi)  # falling over the whole range: no branch, vent
+        xs = np.where((a > 0.0) & ~none, v, lo)
+        xe = np.where(a < 0.0, v, np.where(((a == 0.0) & (b < 0.0)) | none, lo, hi))
         return xs, xe
 
     # ------------------------------------------------------------------- inverse
