@@ -159,6 +159,8 @@ def _equilibrium_contraction(muscle: BenchMuscle, pressure_mpa: float, load_n: f
 def simulate_dynamic(muscle: BenchMuscle = DEFAULT_MUSCLE, seed: int = 0, runs=PAPER_DYNAMIC_RUNS,
                      pressures_mpa=PAPER_PRESSURES_MPA, rest_before_s: float = 3.0, rest_after_s: float = 5.0,
                      sample_hz: float = 100.0, dt_s: float = 0.001) -> tuple[dict[str, np.ndarray], DynamicTruth]:
+    # dt_s: explicit Euler on the contraction; its stiffest rate, |dF_s/de| / (L0 c) ~ 400 /s at the
+    # default numbers, keeps steps up to 2 ms monotone (rate * dt < 1).
     """The paper's dynamic test: for each (load, cycle time) and set pressure, one cycle from rest.
 
     Each cycle is simulated from rest (rest_before_s at zero pressure, the cycle, rest_after_s),
