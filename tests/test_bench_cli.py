@@ -171,3 +171,24 @@ def test_bench_simulate_needs_a_kind_and_refuses_to_overwrite(capsys, tmp_path):
     target.write_text("keep")
     code, _, err = run(capsys, "bench", "simulate", "--static", "--out", target)
     assert code == 2 and "exists" in err and target.read_text() == "keep"
+
+
+def test_the_pam_section_is_replaced_and_nothing_else(tmp_path):
+    from controller.analysis.bench.files import params_text_with_pam
+    from controller.model.params import default_params_text, params_from_toml
+
+    base = default_params_text().replace('name = "AIRGAIT reference orthosis"', 'name = "lab build 7"')
+    # a multi-line coefficients array, and the [pam] section last in the file
+    lines = base.splitlines()
+    start = lines.index("[pam]")
+    end = next(k for k in range(start + 1, len(lines)) if lines[k].startswith("["))
+    pam = ["[pam]", "coefficients = [", "  -7.0, 2384.0, -1135.0,", "  -467.0, -12480.0, 8682.0,",
+           "  4160.0, 13290.0, -15960.0,", "]  # paper", "characterized_contraction_max = 0.3"]
+    moved = "\n".join(lines[:start] + lines[end:] + [""] + pam) + "\n"
+    new = tuple(float(k) for k in range(1, 10))
+    for text in (base, moved):
+        out = params_text_with_pam(text, new, 0.5, 0.25, "fitted by a test")
+        params = params_from_toml(out, "test")
+        assert params.pam.coefficients == new and params.pam.characterized_contraction_max == 0.25
+        assert params.name == "lab build 7" and "# fitted by a test" in out
+        assert params.muscles == params_from_toml(text, "base").muscles
