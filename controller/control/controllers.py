@@ -34,23 +34,34 @@ from abc import ABC, abstractmethod
 from typing import NamedTuple, Sequence
 
 from controller.model.orthosis import OrthosisModel
-from controller.model.pam import SATURATED
+from controller.model.pam import SATURATED, PressureFlag
 from controller.interface.device import Measurement
 from controller.model.facts import CONTROLLER_NAMES, MUSCLE_NAMES, N_MUSCLES
 from controller.control.trajectories import RefSample, Trajectory
 
 HIP_FLEXOR, HIP_EXTENSOR, KNEE_FLEXOR, KNEE_EXTENSOR, BI_FLEXOR, BI_EXTENSOR = range(N_MUSCLES)
+_ABOVE = int(PressureFlag.ABOVE_REACH)
+_BELOW = int(PressureFlag.BELOW_REACH)
 
 
 class ControlOutput(NamedTuple):
     pressure_mpa: tuple[float, ...]  # six commands [MPa], muscle order
-    force_n: tuple[float, ...]  # the forces the controller wanted [N]
-    flags: tuple[int, ...]  # PressureFlag bits per muscle
+    force_n: tuple[float, ...]  # the forces the controller asks of the muscles [N]
+    flags: tuple[int, ...]  # PressureFlag bits per muscle (BELOW/ABOVE_REACH: saturated, see below)
     tau_ref_nm: tuple[float, float]  # inverse-dynamics torque of the reference (rigid body)
+    # Wanted minus deliverable joint torque [N m] (hip, knee): non-zero when the muscles, each
+    # within its force range at its contraction, cannot give the torque the controller computed.
+    torque_shortfall_nm: tuple[float, float] = (0.0, 0.0)
 
     @property
     def saturation_mask(self) -> int:
-        """Bit i set when muscle i could not deliver its force (or an input was invalid)."""
+        """Bit i set when muscle i could not deliver the force the controller wanted.
+
+        That is: muscle i at the pressure limit while the controller wanted more from it
+        (PressureFlag.ABOVE_REACH), or at the least pressure while it wanted less
+        (BELOW_REACH), or its input was invalid. Every controller sets these bits, the clipping
+        allocation included (it flags the muscles its bounds hold back).
+        """
         mask = 0
         for i, f in enumerate(self.flags):
             if f & SATURATED:
@@ -103,6 +114,19 @@ class Controller(ABC):
         out = [inv(f, y) for f, y in zip(forces, contraction)]
         return tuple(p for p, _ in out), tuple(fl for _, fl in out)
 
+    def _shortfall(self, forces, pressures, flags, g) -> tuple[float, float]:
+        """Wanted minus delivered torque when some muscle is saturated (else exactly zero)."""
+        if not any(f & SATURATED for f in flags):
+            return (0.0, 0.0)
+        force = self.model.pam.force_n
+        d1 = d2 = 0.0
+        for i, (f, p, y) in enumerate(zip(forces, pressures, g.contraction)):
+            if flags[i] & SATURATED:
+                miss = f - force(p, y)
+                d1 += g.moment_arm_hip_m[i] * miss
+                d2 += g.moment_arm_knee_m[i] * miss
+        return (d1, d2)
+
 
 def _pair_forces(torque_nm: float, r_pos_m: float, r_neg_m: float, base_n: float) -> tuple[float, float]:
     """Forces of an antagonist pair (arms r_pos > 0 > r_neg) giving ``torque_nm`` exactly.
@@ -133,7 +157,8 @@ class PaperController(Controller):
         f_knee_flex, f_knee_ext = _pair_forces(t2, rk[KNEE_FLEXOR], rk[KNEE_EXTENSOR], base)
         forces = (f_hip_flex, f_hip_ext, f_knee_flex, f_knee_ext, base, base)
         pressures, flags = self._pressures(forces, g.contraction)
-        return ControlOutput(pressures, forces, flags, (id1, id2))
+        shortfall = self._shortfall(forces, pressures, flags, g)
+        return ControlOutput(pressures, forces, flags, (id1, id2), shortfall)
 
 
 def allocate_forces(
@@ -152,6 +177,27 @@ def allocate_forces(
     semismooth Newton on A F(lambda) = tau (a 2 x 2 system per iteration, a few iterations). When
     the torque is outside the reachable set or Newton stalls, scipy's bounded least squares gives
     the forces whose torque is closest to the wanted one. Returns (forces, exact).
+    """
+    forces, exact, _ = allocate_forces_saturation(torque_nm, moment_arms_hip_m, moment_arms_knee_m, lower_n,
+                                                  upper_n, base_n)
+    return forces, exact
+
+
+def allocate_forces_saturation(
+    torque_nm: tuple[float, float],
+    moment_arms_hip_m: Sequence[float],
+    moment_arms_knee_m: Sequence[float],
+    lower_n: Sequence[float],
+    upper_n: Sequence[float],
+    base_n: float,
+) -> tuple[tuple[float, ...], bool, tuple[int, ...]]:
+    """:func:`allocate_forces` and, per muscle, which bound holds it back.
+
+    Returns (forces, exact, side): side[i] = +1 when muscle i sits at its greatest force and the
+    allocation wanted more of it, -1 at its least force wanting less, 0 when it is free. With the
+    exact solution the wanted force is the unconstrained R + A^T lambda of the dual; when the
+    torque is out of reach, a muscle at a bound is held back when moving it into its range would
+    bring the torque closer to the wanted one (the sign of the least-squares gradient).
     """
     n = len(lower_n)
     rh, rk = moment_arms_hip_m, moment_arms_knee_m
@@ -179,7 +225,11 @@ def allocate_forces(
             g1 += rh[i] * f
             g2 += rk[i] * f
         if abs(g1) + abs(g2) <= scale:
-            return tuple(forces), True
+            side = []
+            for i in range(n):
+                z = base_n + rh[i] * l1 + rk[i] * l2
+                side.append(1 if z > upper_n[i] else (-1 if z < lower_n[i] else 0))
+            return tuple(forces), True, tuple(side)
         det = free_11 * free_22 - free_12 * free_12
         if det <= 1e-14 * (free_11 + free_22 + 1e-30) ** 2:
             break  # the free muscles cannot move the torque in every direction
@@ -202,8 +252,23 @@ def _closest_reachable(torque_nm, rh, rk, lower_n, upper_n, base_n) -> tuple[tup
     upper = np.maximum(np.asarray(upper_n, dtype=float), lower)
     sol = lsq_linear(lhs, rhs, bounds=(lower, upper + 1e-12), method="bvls")
     forces = np.clip(sol.x, lower, upper)
-    exact = bool(np.max(np.abs(a @ forces - np.asarray(torque_nm))) <= 1e-6 * (1.0 + np.abs(torque_nm).sum()))
-    return tuple(float(f) for f in forces), exact
+    error = a @ forces - np.asarray(torque_nm, dtype=float)
+    exact = bool(np.max(np.abs(error)) <= 1e-6 * (1.0 + np.abs(torque_nm).sum()))
+    # d/dF_i of |A F - tau|^2 / 2: negative = more force from muscle i would help.
+    grad = a.T @ error
+    span = np.maximum(upper - lower, 1e-9)
+    at_hi = forces >= upper - 1e-9 * span
+    at_lo = forces <= lower + 1e-9 * span
+    side = []
+    for i in range(n):
+        pull = base_n - forces[i] if exact else -grad[i]
+        if at_hi[i] and pull > 0.0:
+            side.append(1)
+        elif at_lo[i] and pull < 0.0:
+            side.append(-1)
+        else:
+            side.append(0)
+    return tuple(float(f) for f in forces), exact, tuple(side)
 
 
 class AllocationController(Controller):
@@ -212,23 +277,25 @@ class AllocationController(Controller):
     name = "allocation"
 
     def _allocate(self, torque_nm: tuple[float, float], ref: RefSample):
+        """Forces, pressures, flags (saturation included) and the torque shortfall."""
         g = self.model.geometry.at(ref.hip_rad, ref.knee_rad)
         bounds = [self.model.pam.force_bounds_n(y) for y in g.contraction]
-        forces, _ = allocate_forces(
-            torque_nm,
-            g.moment_arm_hip_m,
-            g.moment_arm_knee_m,
-            [b[0] for b in bounds],
-            [b[1] for b in bounds],
-            self.base_force_n,
-        )
-        return forces, g.contraction
+        rh, rk = g.moment_arm_hip_m, g.moment_arm_knee_m
+        forces, exact, side = allocate_forces_saturation(
+            torque_nm, rh, rk, [b[0] for b in bounds], [b[1] for b in bounds], self.base_force_n)
+        pressures, flags = self._pressures(forces, g.contraction)
+        if any(side):
+            flags = tuple(f | (_ABOVE if s > 0 else _BELOW if s < 0 else 0) for f, s in zip(flags, side))
+        shortfall = (0.0, 0.0)
+        if not exact:
+            shortfall = (torque_nm[0] - sum(r * f for r, f in zip(rh, forces)),
+                         torque_nm[1] - sum(r * f for r, f in zip(rk, forces)))
+        return pressures, forces, flags, shortfall
 
     def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
         id1, id2, t1, t2 = self._feedforward_torque(ref)
-        forces, contraction = self._allocate((t1, t2), ref)
-        pressures, flags = self._pressures(forces, contraction)
-        return ControlOutput(pressures, forces, flags, (id1, id2))
+        pressures, forces, flags, shortfall = self._allocate((t1, t2), ref)
+        return ControlOutput(pressures, forces, flags, (id1, id2), shortfall)
 
 
 class VelocityEstimator:
@@ -298,10 +365,9 @@ class FeedbackController(AllocationController):
         b1, b2 = self.model.damping_nms_per_rad
         t1 += b1 * v1
         t2 += b2 * v2
-        forces, contraction = self._allocate((t1, t2), ref)
-        pressures, flags = self._pressures(forces, contraction)
+        pressures, forces, flags, shortfall = self._allocate((t1, t2), ref)
         id1, id2 = dyn.inverse(*ref)
-        return ControlOutput(pressures, forces, flags, (id1, id2))
+        return ControlOutput(pressures, forces, flags, (id1, id2), shortfall)
 
     def describe(self) -> dict:
         return {
@@ -363,9 +429,14 @@ class LagCompensated(Controller):
         ahead = self.inner.compute(*self._ahead(meas, d + h))
         k = self.time_constant_s / h
         pressures = tuple(p0 + k * (p1 - p0) for p0, p1 in zip(now.pressure_mpa, ahead.pressure_mpa))
+        # A lead beyond the pressure range is clipped by the safety layer: the regulator then
+        # cannot bring the muscle to its force on time, which is saturation too.
+        pam = self.model.pam
+        lo, hi = pam.pressure_min_mpa, pam.pressure_max_mpa
+        flags = tuple(f | (_ABOVE if p > hi else _BELOW if p < lo else 0) for f, p in zip(now.flags, pressures))
         # The reference torque logged is the one at the current time, as for any controller.
         id1, id2 = self.model.dynamics.inverse(*ref)
-        return ControlOutput(pressures, now.force_n, now.flags, (id1, id2))
+        return ControlOutput(pressures, now.force_n, flags, (id1, id2), now.torque_shortfall_nm)
 
     def settled_pressure_mpa(self, ref: RefSample, meas: Measurement) -> tuple[float, ...]:
         # The wanted pressures, not the lead the regulators need to reach them.

@@ -34,7 +34,8 @@ from typing import NamedTuple
 import numpy as np
 
 from controller.data import DEFAULT_WALK_FILE, packaged_text
-from controller.control.trajectories import RefArrays, RefSample, Trajectory, TrajectoryError, _check_positive
+from controller.control.trajectories import (DerivativeBounds, RefArrays, RefSample, Trajectory, TrajectoryError,
+                                             _check_positive)
 
 # Column names of FORMATS.md "Recorded trajectory" (matched case-insensitively, spaces stripped).
 TIME_COLUMN = "time_s"
@@ -595,6 +596,14 @@ class RecordedTrajectory(Trajectory):
             accelerations.append(-w * w * (cos_kx @ (k * k * a) + sin_kx @ (k * k * b)))
         out += positions + velocities + accelerations
         return RefArrays(*out)
+
+    def derivative_bounds(self) -> DerivativeBounds:
+        # |a cos + b sin| <= hypot(a, b) per harmonic; the n-th derivative multiplies it by (k w)^n.
+        k, w = self._k, self._w
+        out = []
+        for n in (1, 2, 3):
+            out.append(tuple(float(np.sum(np.hypot(a, b) * (k * w) ** n)) for a, b in (self._hip, self._knee)))
+        return DerivativeBounds(*out)
 
     def describe(self) -> dict:
         c = self.cycle

@@ -46,10 +46,30 @@ class RefArrays(NamedTuple):
     knee_rad_s2: np.ndarray
 
 
+class DerivativeBounds(NamedTuple):
+    """Upper bounds, over all time, of a reference's derivatives (hip, knee).
+
+    Exact bounds from the trajectory's closed form (not estimates from samples): the
+    feasibility check uses them to say what the reference can do between two samples.
+    """
+
+    velocity_rad_s: tuple[float, float]
+    acceleration_rad_s2: tuple[float, float]
+    jerk_rad_s3: tuple[float, float]
+
+    def scaled(self, factor: float) -> "DerivativeBounds":
+        f = abs(float(factor))
+        return DerivativeBounds(*(tuple(f * v for v in pair) for pair in self))
+
+
 class Trajectory(ABC):
     """A reference for both joints. Periodic ones repeat forever with ``period_s``."""
 
     kind: str = "trajectory"
+
+    def derivative_bounds(self) -> DerivativeBounds | None:
+        """Bounds of |dq/dt|, |d2q/dt2|, |d3q/dt3| over all time; None when not known."""
+        return None
 
     @property
     @abstractmethod
@@ -161,8 +181,18 @@ class SineTrajectory(_PeriodicAboutMean):
             -a2 * w * w * np.sin(x2),
         )
 
+    def derivative_bounds(self) -> DerivativeBounds:
+        w, a = self._w, (self.hip_amplitude_rad, self.knee_amplitude_rad)
+        return DerivativeBounds(tuple(x * w for x in a), tuple(x * w ** 2 for x in a), tuple(x * w ** 3 for x in a))
+
     def describe(self) -> dict:
         return {**super().describe(), "hip_phase_rad": self.hip_phase_rad, "knee_phase_rad": self.knee_phase_rad}
+
+
+# Peaks of the minimum-jerk step's derivatives on [0, 1]: ds = 30 t^2 (1 - t)^2 is largest at
+# t = 1/2 (15/8); dds = 60 t (1 - t)(1 - 2 t) at t = 1/2 -+ 1/(2 sqrt 3) (10/sqrt 3); the third,
+# 60 (1 - 6 t + 6 t^2), at t = 0 and 1 (60).
+MIN_JERK_PEAKS = (15.0 / 8.0, 10.0 / math.sqrt(3.0), 60.0)
 
 
 def _min_jerk(tau):
@@ -248,6 +278,14 @@ class SquareTrajectory(_PeriodicAboutMean):
             a1 * ddv,
             a2 * ddv,
         )
+
+    def derivative_bounds(self) -> DerivativeBounds:
+        # q = mean + amplitude (2 s(tau) - 1), tau = local time / transition_s.
+        tt = self.transition_s
+        steps = (2.0 * self.hip_amplitude_rad, 2.0 * self.knee_amplitude_rad)
+        v, a, j = MIN_JERK_PEAKS
+        return DerivativeBounds(tuple(x * v / tt for x in steps), tuple(x * a / tt ** 2 for x in steps),
+                                tuple(x * j / tt ** 3 for x in steps))
 
     def transition_times_s(self, duration_s: float) -> np.ndarray:
         """Start times of the transitions within [0, duration_s)."""

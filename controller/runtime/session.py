@@ -138,13 +138,13 @@ def prepare(config: SessionConfig, params: OrthosisParams | None = None) -> Prep
 
     try:
         if config.scale_to_fit:
-            # The dry run needs the plain controller: lag compensation looks ahead along the
-            # unscaled reference it was built with.
-            trajectory, report = scale_to_fit(trajectory, model, config.duration_s, rate,
-                                              make_controller(config.controller, model, None, config.base_force_n,
-                                                              False, rate))
+            # Each candidate gets its own controller: lag compensation looks ahead along the very
+            # reference it runs.
+            trajectory, report = scale_to_fit(trajectory, model, config.duration_s, rate, seed=config.seed,
+                                              controller_for=controller_for)
         else:
-            report = check_trajectory(trajectory, model, config.duration_s, rate, controller_for(trajectory))
+            report = check_trajectory(trajectory, model, config.duration_s, rate, controller_for(trajectory),
+                                      config.seed)
     except (TrajectoryError, ValueError) as error:
         raise SessionError(str(error)) from None
     if not report.ok:
