@@ -20,6 +20,7 @@ from controller.control.controllers import (
 )
 from controller.interface.device import Measurement
 from controller.model.orthosis import OrthosisModel
+from controller.model.facts import MUSCLE_NAMES
 from controller.model.pam import PressureFlag
 from controller.control.trajectories import RefSample, SineTrajectory
 
@@ -154,7 +155,10 @@ def test_allocation_of_an_unreachable_torque_is_the_closest_reachable(model):
 def test_allocation_controller_produces_the_computed_torque_near_the_base_force(model, q, m):
     ref = _ref(q, m)
     out = AllocationController(model).compute(ref, Measurement(0.0, q[0], q[1]))
-    if any(f & PressureFlag.ABOVE_REACH for f in out.flags):
+    if out.torque_shortfall_nm != (0.0, 0.0):
+        # Out of reach: the shortfall is what the muscles, at the forces chosen, leave undone.
+        short = np.subtract(_wanted(model, ref), _torque(model, ref, out.force_n))
+        assert short == pytest.approx(out.torque_shortfall_nm, abs=1e-9)
         return
     assert _torque(model, ref, out.force_n) == pytest.approx(_wanted(model, ref), abs=1e-5)
     # Never further from the base force, in the least-squares sense, than the paper's split.
@@ -222,3 +226,146 @@ def test_make_controller_names(model):
         make_controller("pid", model, traj)
     with pytest.raises(ValueError, match="base force"):
         PaperController(model, base_force_n=-1.0)
+
+
+# ------------------------------------------------------------------ saturation, per muscle
+# Bit i of ControlOutput.saturation_mask: muscle i could not deliver the force the controller
+# wanted (at the pressure limit wanting more, or at the least pressure wanting less). The
+# expectations below come from the physics, not from the controllers' code paths.
+
+def _support_side(model, q, tau):
+    """For a torque demand far beyond the muscles, the closest reachable torque is the zonotope's
+    support point in the demand's direction: muscle i at its greatest force when its moment arms
+    point along the demand (r_i . tau > 0), at its least force when against it."""
+    g = model.geometry.at(*q)
+    return [int(np.sign(rh * tau[0] + rk * tau[1])) for rh, rk in zip(g.moment_arm_hip_m, g.moment_arm_knee_m)]
+
+
+def _assert_mask_from_sides(model, out, sides):
+    pn = model.params.pneumatics
+    expected = 0
+    for i, side in enumerate(sides):
+        if side > 0:
+            assert out.pressure_mpa[i] == pytest.approx(pn.pressure_max_mpa), MUSCLE_NAMES[i]
+            assert out.flags[i] & PressureFlag.ABOVE_REACH, MUSCLE_NAMES[i]
+        elif side < 0:
+            assert out.pressure_mpa[i] == pytest.approx(pn.pressure_min_mpa), MUSCLE_NAMES[i]
+            assert out.flags[i] & PressureFlag.BELOW_REACH, MUSCLE_NAMES[i]
+        if side:
+            expected |= 1 << i
+    assert out.saturation_mask == expected
+
+
+HANGING = (math.pi / 2, 0.4)
+
+
+def test_paper_controller_flags_the_agonist_beyond_its_reach(model):
+    # A hip extension acceleration of 200 rad/s^2 (th1 increases: the thigh swings back): the
+    # paper's split puts C/l + R on the hip extensor, more than it can pull at 0.5 MPa.
+    ref = _ref(HANGING, (0.0, 0.0, 200.0, 0.0))
+    out = PaperController(model).compute(ref, Measurement(0.0, *HANGING))
+    g = model.geometry.at(*HANGING)
+    base = model.params.control.base_force_n
+    t1, t2 = _wanted(model, ref)
+    t1 -= base * (g.moment_arm_hip_m[4] + g.moment_arm_hip_m[5])
+    t2 -= base * (g.moment_arm_knee_m[4] + g.moment_arm_knee_m[5])
+    f_ext, f_flex = _pair_forces(t1, g.moment_arm_hip_m[1], g.moment_arm_hip_m[0], base)
+    f_kflex, f_kext = _pair_forces(t2, g.moment_arm_knee_m[2], g.moment_arm_knee_m[3], base)
+    wanted = (f_flex, f_ext, f_kflex, f_kext, base, base)
+    upper = [model.pam.force_bounds_n(y)[1] for y in g.contraction]
+    over = [i for i in range(6) if wanted[i] > upper[i]]
+    assert over == [1]  # the hip extensor alone
+    assert out.saturation_mask == 1 << 1
+    assert out.pressure_mpa[1] == pytest.approx(model.params.pneumatics.pressure_max_mpa)
+    # The torque left undone: what the extensor wanted minus what it pulls at 0.5 MPa.
+    miss = wanted[1] - upper[1]
+    assert out.torque_shortfall_nm == pytest.approx((g.moment_arm_hip_m[1] * miss, g.moment_arm_knee_m[1] * miss))
+
+
+@pytest.mark.parametrize("name", ["paper", "allocation", "feedback"])
+def test_a_slow_paper_sine_saturates_no_muscle(model, name):
+    traj = SineTrajectory(0.1)
+    ctrl = make_controller(name, model, traj)
+    for t in np.arange(0.0, 10.0, 0.5):
+        r = traj.sample(float(t))
+        out = ctrl.step(r, Measurement(float(t), r.hip_rad, r.knee_rad))
+        assert out.saturation_mask == 0 and out.torque_shortfall_nm == (0.0, 0.0), t
+
+
+def test_allocation_flags_every_muscle_held_at_a_bound_by_a_demand_beyond_reach(model):
+    ref = _ref(HANGING, (0.0, 0.0, 3000.0, 0.0))
+    out = AllocationController(model).compute(ref, Measurement(0.0, *HANGING))
+    tau = _wanted(model, ref)
+    sides = _support_side(model, HANGING, tau)
+    assert sides[1] == 1 and sides[0] == -1  # hip extensor at 0.5 MPa, hip flexor vented
+    _assert_mask_from_sides(model, out, sides)
+    short = np.subtract(tau, _torque(model, ref, out.force_n))
+    assert out.torque_shortfall_nm == pytest.approx(tuple(short), abs=1e-6)
+    assert short[0] > 1000.0  # most of the 1.2 kN m hip demand is out of reach
+
+
+def test_allocation_flags_a_muscle_held_at_zero_force_while_the_torque_is_met(model):
+    # A moderate extension demand: the least-squares optimum wants the hip flexor (and the
+    # bi-articular flexor) below zero force; they sit vented, the others make the torque exactly.
+    ref = _ref(HANGING, (0.0, 0.0, 50.0, 0.0))
+    out = AllocationController(model).compute(ref, Measurement(0.0, *HANGING))
+    assert out.torque_shortfall_nm == (0.0, 0.0)
+    assert _torque(model, ref, out.force_n) == pytest.approx(_wanted(model, ref), abs=1e-6)
+    g = model.geometry.at(*HANGING)
+    lower = [model.pam.force_bounds_n(y)[0] for y in g.contraction]
+    # Unconstrained, the forces closest to R giving the torque: R + A^T lambda (A 2 x 6).
+    a = np.array([g.moment_arm_hip_m, g.moment_arm_knee_m])
+    base = model.params.control.base_force_n
+    held = [i for i in range(6) if out.force_n[i] <= lower[i] + 1e-9]
+    free = [i for i in range(6) if i not in held]
+    lam = np.linalg.lstsq(a[:, free].T, np.array(out.force_n)[free] - base, rcond=None)[0]
+    wanted = base + a.T @ lam
+    expected = sum(1 << i for i in held if wanted[i] < lower[i])
+    assert expected == (1 << 0) | (1 << 4)
+    assert out.saturation_mask == expected
+    for i in held:
+        assert out.pressure_mpa[i] == pytest.approx(model.params.pneumatics.pressure_min_mpa)
+
+
+def test_feedback_flags_the_muscles_when_its_correction_is_beyond_reach(model):
+    # A stiff position gain on a hip 0.1 rad behind the reference: 1e4 rad/s^2 of correction.
+    fb = FeedbackController(model, kp_per_s2=(1e5, 0.0), kd_per_s=(0.0, 0.0))
+    ref = _ref(HANGING, (0.0, 0.0, 0.0, 0.0))
+    meas = (HANGING[0] - 0.1, HANGING[1])
+    out = fb.step(ref, Measurement(0.0, *meas))
+    t1, t2 = model.dynamics.inverse(*meas, 0.0, 0.0, 1e4, 0.0)
+    sides = _support_side(model, HANGING, (t1, t2))  # muscles at the reference posture
+    _assert_mask_from_sides(model, out, sides)
+    assert out.torque_shortfall_nm[0] > 0.0
+    # And with the default gains the same small error is within reach: nothing saturates.
+    fb = FeedbackController(model)
+    calm = fb.step(ref, Measurement(0.0, HANGING[0] - 0.01, HANGING[1]))
+    assert calm.saturation_mask == 0
+
+
+class _Ramp(PaperController):
+    """Pressures that ramp at a known rate (MPa/s) from a known level: u = p + tau dp/dt."""
+
+    def __init__(self, model, level_mpa, rate_mpa_s):
+        super().__init__(model)
+        self.level, self.rate = level_mpa, rate_mpa_s
+
+    def compute(self, ref, meas):
+        p = self.level + self.rate * meas.time_s
+        return super().compute(ref, meas)._replace(pressure_mpa=(p,) * 6, flags=(0,) * 6)
+
+
+@pytest.mark.parametrize("level, rate, bit", [(0.45, 2.0, PressureFlag.ABOVE_REACH),
+                                               (0.05, -2.0, PressureFlag.BELOW_REACH),
+                                               (0.2, 0.5, None)])
+def test_lag_compensation_flags_a_lead_beyond_the_pressure_range(model, level, rate, bit):
+    # tau = 50 ms: the lead is p + 0.05 * 2 = p + 0.1 MPa -> above 0.5 from p = 0.45; the
+    # falling ramp leads below zero; a slow ramp in mid range needs no more than it may command.
+    comp = LagCompensated(_Ramp(model, level, rate), SineTrajectory(0.1), dead_time_s=0.0, step_s=0.005)
+    out = comp.step(SineTrajectory(0.1).sample(0.0), Measurement(0.0, *HANGING))
+    lead = level + rate * model.params.pneumatics.time_constant_s
+    assert out.pressure_mpa == pytest.approx((lead,) * 6)
+    if bit is None:
+        assert out.saturation_mask == 0
+    else:
+        assert all(f & bit for f in out.flags) and out.saturation_mask == 0b111111
