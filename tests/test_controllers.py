@@ -369,3 +369,42 @@ def test_lag_compensation_flags_a_lead_beyond_the_pressure_range(model, level, r
         assert out.saturation_mask == 0
     else:
         assert all(f & bit for f in out.flags) and out.saturation_mask == 0b111111
+
+
+def test_saturation_reaches_the_log_and_the_metrics(tmp_path):
+    """End to end: the feedback controller on the 0.5 Hz square (its PD correction runs into the
+    muscles' limits at each step). The log's saturation_mask is each period's output mask; a
+    muscle flagged is commanded exactly at 0.5 MPa (wanting more) or 0 MPa (wanting less), and
+    a muscle commanded at 0.5 MPa is flagged; the metrics count the flagged time."""
+    from controller.runtime.logs import read_log
+    from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
+
+    masks, flags = [], []
+
+    def observe(sample):
+        masks.append(sample.output.saturation_mask)
+        flags.append(sample.output.flags)
+
+    cfg = SessionConfig(trajectory=TrajectorySpec(kind="square", frequency_hz=0.5), controller="feedback",
+                        duration_s=4.0, name="saturating")
+    result = run_session(cfg, tmp_path, observer=observe)
+    log = read_log(result.folder)
+    logged = log["saturation_mask"].astype(int)
+    assert logged.tolist() == masks
+    assert np.count_nonzero(logged) > 10
+    commands = log.commands_mpa
+    p_max = result.meta["model"]["parameters"]["pneumatics"]["pressure_max_mpa"]
+    for row, mask in enumerate(logged):
+        for i in range(6):
+            flagged = bool(mask >> i & 1)
+            if flagged and flags[row][i] & PressureFlag.ABOVE_REACH:
+                assert commands[row, i] == pytest.approx(p_max)
+            elif flagged:
+                assert commands[row, i] == pytest.approx(0.0)
+            if commands[row, i] >= p_max:
+                assert flagged, (row, MUSCLE_NAMES[i])
+    t = log.time_s
+    keep = t >= t[0] + cfg.settle_s
+    rate = result.meta["rate_hz"]
+    assert result.metrics.saturation_s == pytest.approx(np.count_nonzero(logged[keep]) / rate)
+    assert result.metrics.saturation_s > 0.0

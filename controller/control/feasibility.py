@@ -291,15 +291,39 @@ def _ideal_dry_run(trajectory: Trajectory, controller, t: np.ndarray, report: Fe
 
 def _noise_stop_bound(excess: np.ndarray, delta: np.ndarray, tolerance: float, sigma: float,
                       cycles_left: float) -> float:
-    """Union bound on a noise-made stop: cycles_left x sum over the last period of Q(.)."""
+    """Union bound on a noise-made stop: cycles_left x sum over the last period of Q(.).
+
+    The sum is the expected number of measured samples beyond the tolerance (it may exceed 1;
+    the chance of a stop is at most min(1, sum)).
+    """
     if cycles_left <= 0.0:
         return 0.0
-    gap = tolerance - (excess + delta[None, :])  # (m, 2)
+    gap = tolerance - (excess + delta)  # (m, 2)
     if sigma <= 0.0:
-        return 1.0 if np.any(gap <= 0.0) else 0.0
+        return math.inf if np.any(gap <= 0.0) else 0.0
     from scipy.special import ndtr
 
-    return float(min(1.0, cycles_left * ndtr(-gap / sigma).sum()))
+    return float(cycles_left * ndtr(-gap / sigma).sum())
+
+
+def _envelope(excess: np.ndarray, k: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The last period's excess and how far later cycles may differ from it (delta).
+
+    Where a sample has its twin one period earlier: the larger of the two, and their
+    difference as delta (the motion repeats to within what it changed last time). Elsewhere
+    (the first period is not over yet): the sample, and the largest such difference.
+    """
+    window = min(m, k)
+    env = excess[k - window:k].copy()
+    tail = min(window, k - m) if k > m else 0
+    if tail == 0:
+        return env, np.full_like(env, math.inf)
+    cur, prev = excess[k - tail:k], excess[k - tail - m:k - m]
+    diff = np.abs(cur - prev)
+    delta = np.broadcast_to(diff.max(axis=0), env.shape).copy()
+    delta[window - tail:] = diff
+    env[window - tail:] = np.maximum(cur, prev)
+    return env, delta
 
 
 def nominal_dry_run(trajectory: Trajectory, controller, model: OrthosisModel, duration_s: float, rate_hz: float,
@@ -365,11 +389,7 @@ def nominal_dry_run(trajectory: Trajectory, controller, model: OrthosisModel, du
             if left <= 0:
                 probability = 0.0
             else:
-                window = min(m, k)
-                tail = min(window, k - m) if k > m else 0
-                delta = (np.abs(q[k - tail:] - q[k - tail - m:k - m]).max(axis=0) if tail > 0
-                         else np.full(2, math.inf))
-                probability = _noise_stop_bound(excess[k - window:], delta, tolerance, sigma, left / m)
+                probability = _noise_stop_bound(*_envelope(excess, k, m), tolerance, sigma, left / m)
             if probability <= STOP_PROBABILITY_MAX or k >= n_cap:
                 break
             n_run = min(n_cap, k + m)
@@ -377,7 +397,7 @@ def nominal_dry_run(trajectory: Trajectory, controller, model: OrthosisModel, du
         controller.reset()
     report.dry_run_s = (k - 1) * period
     report.dry_run_saturated_s = saturated * period
-    report.stop_probability = probability
+    report.stop_probability = min(1.0, probability)
     if probability > STOP_PROBABILITY_MAX:
         j = int(np.argmax(report.dry_run_excess_rad))
         e = report.dry_run_excess_rad[j]
@@ -386,8 +406,11 @@ def nominal_dry_run(trajectory: Trajectory, controller, model: OrthosisModel, du
             f"on the nominal simulator the {name} controller brings the {JOINT_NAMES[j]} "
             f"{1e3 * abs(e):.1f} mrad ({_deg(abs(e))}) {'beyond' if e > 0 else 'inside'} its range-of-motion limit, "
             f"{1e3 * (tolerance - e):.1f} mrad from the {1e3 * tolerance:.0f} mrad stop tolerance: sensor noise "
-            f"({1e3 * sigma:.1f} mrad) would stop the remaining {(n_total - k) * period:.0f} s of the session with a "
-            f"chance up to {100 * probability:.2g} % (accepted: {100 * STOP_PROBABILITY_MAX:.2g} %)"))
+            f"({1e3 * sigma:.1f} mrad) would stop the remaining {(n_total - k) * period:.0f} s of the session "
+            + (f"with a chance up to {100 * probability:.2g} %" if probability < 1.0 else
+               "almost surely" if math.isinf(probability) else
+               f"almost surely ({probability:.2g} crossings of the tolerance expected)")
+            + f" (accepted: a chance below {100 * STOP_PROBABILITY_MAX:.2g} %)"))
     return report
 
 
