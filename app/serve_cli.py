@@ -1,0 +1,100 @@
+"""``airgait serve`` (the session server on uvicorn) and ``airgait reindex`` (rebuild its index)."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import os
+import secrets
+import sys
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from app.cli import CliError
+
+    if args.device != "simulator":
+        raise CliError(f"--device {args.device}: only the simulator is available (the hardware adapter comes later)")
+    tls = bool(args.ssl_certfile and args.ssl_keyfile)
+    if bool(args.ssl_certfile) != bool(args.ssl_keyfile):
+        raise CliError("--ssl-certfile and --ssl-keyfile go together")
+    if not _is_loopback(args.host):
+        if not args.allow_remote:
+            raise CliError(f"--host {args.host} is not loopback; pass --allow-remote to serve other machines")
+        if not tls:
+            print(f"airgait serve: WARNING: serving {args.host} without TLS: the token and all data cross the "
+                  "network in clear text (pass --ssl-certfile/--ssl-keyfile)", file=sys.stderr)
+    if not 0 < args.port < 65536:
+        raise CliError(f"--port {args.port}: must be 1..65535")
+    import uvicorn
+
+    from app.server import create_app
+    from controller.model.params import ParameterError
+
+    token = os.environ.get("AIRGAIT_TOKEN") or secrets.token_urlsafe(32)
+    try:
+        app = create_app(args.sessions_dir, token=token, params_file=args.params, device=args.device, host=args.host,
+                         port=args.port, eager_loop=True, secure_cookie=tls)
+    except ParameterError as error:
+        raise CliError(str(error)) from None
+    scheme = "https" if tls else "http"
+    shown = args.host if ":" not in args.host else f"[{args.host}]"
+    print(f"airgait serve: sessions in {os.path.abspath(args.sessions_dir)}; device {args.device}", flush=True)
+    print(f"open {scheme}://{shown}:{args.port}/?token={token}", flush=True)
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level=args.log_level,
+                            ssl_certfile=args.ssl_certfile, ssl_keyfile=args.ssl_keyfile, lifespan="on",
+                            ws="websockets-sansio" if _has_sansio() else "auto")
+    server = uvicorn.Server(config)
+    server.run()  # SIGINT/SIGTERM: uvicorn ends the lifespan, which stops a running session (vents)
+    return 0
+
+
+def _has_sansio() -> bool:
+    try:
+        import uvicorn.protocols.websockets.websockets_sansio_impl  # noqa: F401
+        return True
+    except Exception:
+        return False
+
+
+def cmd_reindex(args: argparse.Namespace) -> int:
+    from app.server.store import INDEX_NAME, Store
+
+    path = os.path.join(args.sessions_dir, INDEX_NAME)
+    if not os.path.isdir(args.sessions_dir):
+        from app.cli import CliError
+
+        raise CliError(f"{args.sessions_dir} is not a folder")
+    store = Store(args.sessions_dir)
+    counts = store.reindex()
+    store.close()
+    print(f"reindexed {path}: {counts['sessions']} sessions, {counts['patients']} patients, "
+          f"{counts['recordings']} recordings")
+    return 0
+
+
+def register(sub, with_params) -> None:
+    p = with_params(sub.add_parser("serve", help="the session server (REST + live websocket) on this machine"))
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--sessions-dir", default="sessions", metavar="DIR")
+    p.add_argument("--device", default="simulator", choices=("simulator", "hardware"))
+    p.add_argument("--allow-remote", action="store_true", help="allow a --host that is not loopback")
+    p.add_argument("--ssl-certfile", metavar="FILE", help="TLS certificate (uvicorn)")
+    p.add_argument("--ssl-keyfile", metavar="FILE", help="TLS key (uvicorn)")
+    p.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"))
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("reindex", help="rebuild the session server's index from the session folders")
+    p.add_argument("--sessions-dir", default="sessions", metavar="DIR")
+    p.set_defaults(func=cmd_reindex)

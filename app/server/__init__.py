@@ -1,0 +1,409 @@
+"""The session server: FastAPI app factory (``create_app``), run by ``airgait serve`` on uvicorn.
+
+The app's lifespan opens the index (rebuilding it from the folders when missing, marking
+unfinished sessions ``interrupted``) and, on shutdown, stops a running session (vents) and ends
+the loop process. The loop process itself is started at start-up only with ``eager_loop=True``
+(``airgait serve``); otherwise on the first session, so that a lifespan (schemathesis runs one
+per app) stays cheap. docs/server.md describes the API; the OpenAPI schema is /openapi.json.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import hmac
+import io
+import os
+import secrets
+from pathlib import Path
+from typing import Annotated, Literal
+
+from fastapi import Body, FastAPI, Path as PathParam, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
+from pydantic import BaseModel
+
+from controller import __version__
+
+from .manager import ApiError, SessionManager, _field_loc
+from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, HealthOut, LiveMessage, OrthosisOut, PatientCreate,
+                     PatientOut, PatientPatch, PatientSettings, PreviewOut, RecordingOut, SessionList, SessionOut,
+                     SessionRequest, StopOut)
+from .security import COOKIE_NAME, LOOPBACK_NAMES, Guard, cookie_value
+from .store import ID_PATTERN, Store, StoreError, json_safe, now_iso
+
+MAX_RECORDING_BYTES = 2 * 1024 * 1024
+LIVE_RATE_HZ = 50.0
+IDLE_RATE_HZ = 2.0
+CHUNK = 64 * 1024
+
+
+class ErrorOut(BaseModel):
+    detail: str
+
+
+def _err(description: str) -> dict:
+    return {"model": ErrorOut, "description": description}
+
+
+GUARDED = {400: _err("Host header not this server's"), 401: _err("missing or wrong token"),
+           403: _err("Origin not this server's")}
+NOT_FOUND = {404: _err("no such id")}
+SessionId = Annotated[str, PathParam(pattern=ID_PATTERN, max_length=96, description="a session id")]
+PatientId = Annotated[str, PathParam(pattern=ID_PATTERN, max_length=96, description="a patient id")]
+
+
+def _error_response(error: ApiError) -> JSONResponse:
+    if error.status == 422:
+        return JSONResponse({"detail": [{"loc": _field_loc(error.field), "msg": error.message, "type": error.kind}]},
+                            status_code=422)
+    return JSONResponse({"detail": error.message}, status_code=error.status)
+
+
+def _page(authorized: bool) -> str:
+    state = "signed in" if authorized else "open the link the server printed (with ?token=...) to sign in"
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>AIRGAIT</title></head><body>"
+            f"<h1>AIRGAIT control studio</h1><p>Session server {__version__}: {state}.</p>"
+            f"<p>API: <a href='/docs'>/docs</a>, schema <a href='/openapi.json'>/openapi.json</a>; "
+            f"the therapist's page comes next.</p></body></html>")
+
+
+def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, params_file: str | None = None,
+               device: str = "simulator", host: str = "127.0.0.1", port: int | None = None,
+               allowed_hosts: tuple[str, ...] = (), eager_loop: bool = False, secure_cookie: bool = False) -> FastAPI:
+    """The app. ``token`` defaults to AIRGAIT_TOKEN or a fresh random one (``app.state.token``)."""
+    from controller.runtime.files import load_params
+
+    token = token or os.environ.get("AIRGAIT_TOKEN") or secrets.token_urlsafe(32)
+    params = load_params(params_file)
+    holder: dict = {}
+
+    def manager() -> SessionManager:
+        return holder["manager"]
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        store = Store(sessions_dir)
+        mgr = SessionManager(store, params, params_file, device, eager_loop)
+        mgr.start()
+        holder["manager"] = mgr
+        app.state.manager = mgr
+        try:
+            yield
+        finally:
+            await asyncio.to_thread(mgr.close)
+            store.close()
+
+    app = FastAPI(title="AIRGAIT session server", version=__version__, lifespan=lifespan,
+                  description="Sessions on the AIRGAIT orthosis (simulator or rig). Every /api route but "
+                              "GET /api/health needs `Authorization: Bearer TOKEN` or the session cookie. "
+                              "The websocket /api/live streams LiveMessage (components.schemas).")
+    app.state.token = token
+    hosts = set(LOOPBACK_NAMES) | {host.lower()} | {h.lower() for h in allowed_hosts}
+
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, error: ApiError):
+        return _error_response(error)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, error: RequestValidationError):
+        detail = []
+        for item in error.errors():
+            loc = [str(p) if not isinstance(p, int) else p for p in item.get("loc", ())]
+            field = ".".join(str(p) for p in loc[1:]) or str(loc[0] if loc else "body")
+            msg = str(item.get("msg", "invalid")).removeprefix("Value error, ")
+            if item.get("type") == "extra_forbidden":
+                msg = "unknown field"
+            detail.append({"loc": loc, "msg": f"{field}: {msg}", "type": str(item.get("type", "value_error"))})
+        return JSONResponse({"detail": detail}, status_code=422)
+
+    # ------------------------------------------------------------------------- the page
+    @app.get("/", include_in_schema=False)
+    async def index(request: Request, token_param: Annotated[str | None, Query(alias="token")] = None):
+        if token_param is not None:
+            if not hmac.compare_digest(token_param.encode(), token.encode()):
+                return HTMLResponse(_page(False), status_code=401)
+            response = RedirectResponse("/", status_code=303)  # drops the token from the address bar
+            response.set_cookie(COOKIE_NAME, cookie_value(token), httponly=True, samesite="strict",
+                                secure=secure_cookie, path="/")
+            return response
+        authorized = hmac.compare_digest((request.cookies.get(COOKIE_NAME) or "").encode(),
+                                         cookie_value(token).encode())
+        return HTMLResponse(_page(authorized))
+
+    # --------------------------------------------------------------------------- system
+    @app.get("/api/health", response_model=HealthOut, responses={400: GUARDED[400], 403: GUARDED[403]},
+             tags=["system"])
+    async def health():
+        return {"status": "ok", "version": __version__}
+
+    @app.get("/api/orthosis", response_model=OrthosisOut, responses=GUARDED, tags=["system"])
+    def orthosis():
+        from controller.model.facts import (CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, JOINT_NAMES, MUSCLE_NAMES,
+                                            PAPER_SINE_RAD)
+
+        j = params.joints
+        return {
+            "name": params.name, "muscles": list(MUSCLE_NAMES), "joints": list(JOINT_NAMES),
+            "rom_rad": {"hip": j.hip_rom_rad, "knee": j.knee_rom_rad},
+            "end_stops_rad": {"hip": j.hip_end_stops_rad, "knee": j.knee_end_stops_rad},
+            "pressure_range_mpa": (params.pneumatics.pressure_min_mpa, params.pneumatics.pressure_max_mpa),
+            "frequency_range_hz": (0.0, MAX_FREQUENCY_HZ), "max_duration_s": MAX_DURATION_S,
+            "rate_hz": params.control.rate_hz, "base_force_n": params.control.base_force_n,
+            "controllers": list(CONTROLLER_NAMES), "trajectory_kinds": ["sine", "square", "recorded"],
+            "devices": [device],
+            "defaults": {**PAPER_SINE_RAD, "frequency_hz": DEFAULT_FREQUENCY_HZ, "duration_s": 60.0,
+                         "controller": "paper", "transition_s": 0.5},
+        }
+
+    # ------------------------------------------------------------------------- sessions
+    @app.post("/api/trajectories/preview", response_model=PreviewOut, responses=GUARDED, tags=["sessions"])
+    def preview(req: SessionRequest):
+        import numpy as np
+
+        from controller.model.kinematics import ankle_path_m
+
+        mgr = manager()
+        _, prm, traj, model, report, _ = mgr.build(req)
+        span = min(req.duration_s, traj.period_s)
+        n = int(min(2001, max(2, span * 100 + 1)))
+        t = np.linspace(0.0, span, n)
+        ref = traj.sample_array(t)
+        ankle = ankle_path_m(prm.links, ref.hip_rad, ref.knee_rad)
+        field = mgr.feasibility_field(report, req.trajectory.kind)
+        margin = report.worst_capacity_margin
+        return json_safe({
+            "time_s": t.tolist(), "hip_ref_rad": ref.hip_rad.tolist(), "knee_ref_rad": ref.knee_rad.tolist(),
+            "ankle_x_m": ankle[:, 0].tolist(), "ankle_y_m": ankle[:, 1].tolist(), "period_s": traj.period_s,
+            "trajectory": traj.describe(),
+            "feasibility": {"ok": report.ok, "message": report.first_message(), "field": field,
+                            "limit": report.problems[0].limit if report.problems else None,
+                            "worst_capacity_margin": margin},
+        })
+
+    @app.post("/api/sessions", response_model=SessionOut, status_code=201, tags=["sessions"],
+              responses={**GUARDED, 409: _err("the device is busy with another session"),
+                         503: _err("the loop process is not available")})
+    def create_session(req: SessionRequest, response: Response):
+        out = manager().create(req)
+        response.headers["Location"] = out["links"]["self"]
+        return out
+
+    @app.get("/api/sessions", response_model=SessionList, responses=GUARDED, tags=["sessions"])
+    def list_sessions(patient_id: Annotated[str | None, Query(pattern=ID_PATTERN, max_length=96)] = None,
+                      status: Literal[STATUSES] | None = None,
+                      limit: Annotated[int, Query(ge=1, le=200)] = 50,
+                      offset: Annotated[int, Query(ge=0, le=10**9)] = 0):
+        mgr = manager()
+        rows, total = mgr.store.list_sessions(patient_id, status, limit, offset)
+        return {"items": [mgr.session_out(r["id"], r) for r in rows], "total": total, "limit": limit,
+                "offset": offset}
+
+    @app.get("/api/sessions/{session_id}", response_model=SessionOut, responses={**GUARDED, **NOT_FOUND},
+             tags=["sessions"])
+    def get_session(session_id: SessionId):
+        return manager().session_out(session_id)
+
+    @app.post("/api/sessions/{session_id}/stop", response_model=StopOut, responses={**GUARDED, **NOT_FOUND},
+              tags=["sessions"], summary="Soft stop: back to rest, then vent (today: vents at once)")
+    async def stop_session(session_id: SessionId):
+        return manager().soft_stop(session_id)
+
+    @app.post("/api/stop", response_model=StopOut, responses=GUARDED, tags=["sessions"],
+              summary="Emergency stop: vent every muscle at once, whatever runs")
+    async def emergency_stop():
+        # async and lock-free: never queued behind the thread pool or a busy route.
+        return manager().emergency_stop()
+
+    def _session_file(session_id: str, name: str) -> Path:
+        mgr = manager()
+        try:
+            folder = mgr.store.session_dir(session_id)
+        except StoreError as error:
+            raise ApiError(404, str(error), None, "not_found") from None
+        if mgr.store.get_session(session_id) is None or not (folder / name).is_file():
+            raise ApiError(404, f"no session '{session_id}' with a {name}", None, "not_found")
+        return folder / name
+
+    @app.get("/api/sessions/{session_id}/log.csv", tags=["sessions"],
+             responses={**GUARDED, **NOT_FOUND, 200: {"content": {"text/csv": {"schema": {"type": "string"}}},
+                                                      "description": "the log so far: whole lines"}})
+    def get_log(session_id: SessionId):
+        path = _session_file(session_id, "log.csv")
+        handle = open(path, "rb")
+        size = os.fstat(handle.fileno()).st_size
+        # Whole lines only: cut after the last newline within the size at request time.
+        tail_start = max(0, size - CHUNK)
+        handle.seek(tail_start)
+        tail = handle.read(size - tail_start)
+        cut = tail.rfind(b"\n")
+        length = tail_start + cut + 1 if cut >= 0 else 0
+        handle.seek(0)
+
+        def chunks():
+            left = length
+            try:
+                while left > 0:
+                    data = handle.read(min(CHUNK, left))
+                    if not data:
+                        break
+                    left -= len(data)
+                    yield data
+            finally:
+                handle.close()
+
+        return StreamingResponse(chunks(), media_type="text/csv",
+                                 headers={"Content-Length": str(length),
+                                          "Content-Disposition": f'attachment; filename="{session_id}-log.csv"'})
+
+    @app.get("/api/sessions/{session_id}/meta.json", tags=["sessions"],
+             responses={**GUARDED, **NOT_FOUND, 200: {"content": {"application/json": {"schema": {"type": "object"}}},
+                                                      "description": "meta.json (docs/formats.md)"}})
+    def get_meta(session_id: SessionId):
+        path = _session_file(session_id, "meta.json")
+        import json
+
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            raise ApiError(404, f"session '{session_id}' has no readable meta.json", None, "not_found") from None
+        return JSONResponse(json_safe(data))
+
+    # ------------------------------------------------------------------------ recordings
+    @app.post("/api/recordings", response_model=RecordingOut, status_code=201, tags=["recordings"],
+              responses={**GUARDED, 413: _err("recording larger than the limit")},
+              openapi_extra={"requestBody": {"required": True, "content": {"text/csv": {"schema": {
+                  "type": "string", "description": "time_s and hip/knee_flexion_deg (or _rad) columns"}}}}})
+    async def upload_recording(request: Request,
+                               name: Annotated[str, Query(pattern=ID_PATTERN, max_length=96)] = "recording"):
+        declared = request.headers.get("content-length")
+        if declared is not None and declared.isdigit() and int(declared) > MAX_RECORDING_BYTES:
+            raise ApiError(413, f"recording: {declared} bytes is over the limit of {MAX_RECORDING_BYTES}", None,
+                           "too_large")
+        body = bytearray()
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > MAX_RECORDING_BYTES:
+                raise ApiError(413, f"recording: over the limit of {MAX_RECORDING_BYTES} bytes", None, "too_large")
+        return await asyncio.to_thread(_store_recording, bytes(body), name)
+
+    def _store_recording(body: bytes, name: str) -> dict:
+        from controller.control.recorded import RecordedTrajectory, parse_recording
+        from controller.control.trajectories import TrajectoryError
+
+        try:
+            text = body.decode("utf-8-sig")
+        except UnicodeDecodeError as error:
+            raise ApiError(422, f"body: recording {name} is not UTF-8 text ({error.reason})", "body") from None
+        try:
+            rec = parse_recording(csv.reader(io.StringIO(text, newline="")), name)
+            traj = RecordedTrajectory.from_recording(rec)
+        except (TrajectoryError, csv.Error, ValueError) as error:
+            raise ApiError(422, f"body: {error}", "body") from None
+        recording_id = f"rec-{secrets.token_hex(6)}"
+        info = {"id": recording_id, "name": name, "created": now_iso(), "samples": rec.n_samples,
+                "duration_s": rec.duration_s, "period_s": traj.period_s, "bytes": len(body)}
+        manager().store.put_recording(recording_id, text, info)
+        return info
+
+    @app.get("/api/recordings", response_model=list[RecordingOut], responses=GUARDED, tags=["recordings"])
+    def list_recordings():
+        return manager().store.list_recordings()
+
+    # -------------------------------------------------------------------------- patients
+    @app.get("/api/patients", response_model=list[PatientOut], responses=GUARDED, tags=["patients"])
+    def list_patients():
+        return manager().store.list_patients()
+
+    @app.post("/api/patients", response_model=PatientOut, status_code=201, tags=["patients"],
+              responses={**GUARDED, 409: _err("a patient with this id exists")})
+    def create_patient(body: PatientCreate):
+        mgr = manager()
+        if mgr.store.get_patient(body.id) is not None:
+            raise ApiError(409, f"patient '{body.id}' exists; change it with PATCH /api/patients/{body.id}", None,
+                           "exists")
+        mgr.check_settings(body.settings)
+        data = {**body.model_dump(mode="json"), "created": now_iso(), "updated": None}
+        mgr.store.put_patient(data)
+        return data
+
+    @app.get("/api/patients/{patient_id}", response_model=PatientOut, responses={**GUARDED, **NOT_FOUND},
+             tags=["patients"])
+    def get_patient(patient_id: PatientId):
+        data = manager().store.get_patient(patient_id)
+        if data is None:
+            raise ApiError(404, f"no patient '{patient_id}'", None, "not_found")
+        return data
+
+    @app.patch("/api/patients/{patient_id}", response_model=PatientOut, responses={**GUARDED, **NOT_FOUND},
+               tags=["patients"])
+    def patch_patient(patient_id: PatientId, body: PatientPatch):
+        mgr = manager()
+        data = mgr.store.get_patient(patient_id)
+        if data is None:
+            raise ApiError(404, f"no patient '{patient_id}'", None, "not_found")
+        changes = body.model_dump(mode="json", exclude_unset=True)
+        if "settings" in changes:
+            settings = PatientSettings.model_validate({**data.get("settings", {}), **(changes["settings"] or {})})
+            mgr.check_settings(settings)
+            changes["settings"] = settings.model_dump(mode="json")
+        data = {**data, **{k: v for k, v in changes.items() if v is not None}, "updated": now_iso()}
+        mgr.store.put_patient(data)
+        return data
+
+    # --------------------------------------------------------------------------- live
+    @app.websocket("/api/live")
+    async def live(ws: WebSocket):
+        await ws.accept()
+        mgr = manager()
+        last_seq = None
+        last_idle = 0.0
+        loop = asyncio.get_running_loop()
+        try:
+            while True:
+                rec = mgr.live()
+                cur = mgr.current
+                running = cur is not None and rec is not None and rec["session_id"] == cur["id"]
+                if running and rec["seq"] != last_seq:
+                    last_seq = rec["seq"]
+                    await ws.send_json(_live_message(rec, "state", cur["status"]))
+                elif not running and loop.time() - last_idle >= 1.0 / IDLE_RATE_HZ:
+                    last_idle = loop.time()
+                    await ws.send_json(_live_message(rec, "idle", cur["status"] if cur else "idle"))
+                await asyncio.sleep(1.0 / LIVE_RATE_HZ)
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            return
+
+    def custom_openapi():
+        if app.openapi_schema:
+            return app.openapi_schema
+        from fastapi.openapi.utils import get_openapi
+
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        schema.setdefault("components", {}).setdefault("schemas", {})["LiveMessage"] = \
+            LiveMessage.model_json_schema(ref_template="#/components/schemas/{model}")
+        schema["x-websockets"] = {"/api/live": {"message": {"$ref": "#/components/schemas/LiveMessage"},
+                                                "rate_hz": LIVE_RATE_HZ}}
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = custom_openapi
+    app.add_middleware(Guard, token=token, hosts=frozenset(hosts), port=port)
+    return app
+
+
+def _live_message(rec: dict | None, kind: str, status: str) -> dict:
+    from controller.model.facts import MUSCLE_NAMES
+
+    if rec is None:
+        rec = {}
+    return json_safe({
+        "type": kind, "session_id": rec.get("session_id") if kind == "state" else None, "status": status,
+        "phase": rec.get("phase") if kind == "state" else None, "seq": int(rec.get("seq", 0)),
+        "time_s": rec.get("time_s", 0.0), "hip_ref_rad": rec.get("hip_ref_rad", 0.0),
+        "knee_ref_rad": rec.get("knee_ref_rad", 0.0), "hip_rad": rec.get("hip_rad", 0.0),
+        "knee_rad": rec.get("knee_rad", 0.0),
+        "pressure_mpa": [rec.get(f"p_{m}_mpa", 0.0) for m in MUSCLE_NAMES],
+        "lateness_s": rec.get("lateness_s", 0.0), "periods": int(rec.get("periods", 0)),
+    })

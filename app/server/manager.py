@@ -1,0 +1,353 @@
+"""The session manager: requests become validated sessions on the loop process, one at a time."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import secrets
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from controller.model.facts import DEFAULT_FREQUENCY_HZ, JOINT_NAMES
+from controller.model.params import OrthosisParams, ParameterError
+
+from .models import PatientSettings, SessionRequest, TrajectoryRequest
+from .store import Store, StoreError, json_safe, now_iso, read_meta, write_server_file
+
+
+class ApiError(Exception):
+    """An error for the client: status, the field it concerns (a dotted path) and one line."""
+
+    def __init__(self, status: int, message: str, field: str | None = None, kind: str = "value_error") -> None:
+        super().__init__(message)
+        self.status, self.message, self.field, self.kind = status, message, field, kind
+
+
+def _field_loc(field: str | None) -> list:
+    return ["body", *field.split(".")] if field else ["body"]
+
+
+class SessionManager:
+    def __init__(self, store: Store, params: OrthosisParams, params_file: str | None, device: str = "simulator",
+                 eager_loop: bool = False) -> None:
+        self.store = store
+        self.params = params
+        self.params_file = params_file
+        self.device = device
+        self.eager_loop = eager_loop
+        self._lock = threading.RLock()
+        self._loop = None
+        self._session_no = 0
+        self._ids: dict[int, str] = {}
+        self.current: dict | None = None
+        self._done = threading.Condition(self._lock)
+
+    # ------------------------------------------------------------------------- lifecycle
+    @property
+    def loop(self):
+        if self._loop is None:
+            from controller.runtime.worker import LoopProcess
+
+            self._loop = LoopProcess(self._on_message)
+        return self._loop
+
+    def start(self) -> None:
+        self.store.mark_unfinished_interrupted()
+        if self.eager_loop:
+            self.loop.start()
+
+    def close(self, wait_s: float = 5.0) -> None:
+        with self._lock:
+            running = self.current is not None
+            if running and self._loop is not None:
+                self._loop.emergency_stop()
+                deadline = time.monotonic() + wait_s
+                while self.current is not None and time.monotonic() < deadline:
+                    self._done.wait(0.1)
+        if self._loop is not None:
+            self._loop.close()
+            self._loop = None
+        with self._lock:
+            if self.current is not None:
+                self._finish(self.current["session_no"], "interrupted", "the server stopped during the session")
+
+    # ---------------------------------------------------------------------- from the loop
+    def _on_message(self, message: tuple) -> None:
+        with self._lock:
+            kind = message[0]
+            cur = self.current
+            if kind == "exited":
+                if cur is not None:
+                    self._finish(cur["session_no"], "aborted", "the loop process exited during the session")
+                return
+            session_no = message[1]
+            if cur is None or cur["session_no"] != session_no:
+                return
+            if kind == "started":
+                if cur["status"] == "pending":
+                    cur["status"] = "running"
+                    self.store.update_session(cur["id"], status="running")
+            elif kind == "finished":
+                info = message[2]
+                cur["vented_monotonic_s"] = info.get("vented_monotonic_s")
+                self._finish(session_no, info["ended"], info["reason"])
+            elif kind == "failed":
+                self._finish(session_no, "aborted", message[2])
+
+    def _finish(self, session_no: int, status: str, reason: str | None) -> None:
+        cur = self.current
+        if cur is None or cur["session_no"] != session_no:
+            return
+        self.store.update_session(cur["id"], status=status, reason=reason, ended_at=now_iso())
+        requested, vented = cur.get("stop_requested_monotonic_s"), cur.get("vented_monotonic_s")
+        if requested and vented:
+            folder = self.store.session_dir(cur["id"])
+            meta = read_meta(folder)
+            if meta is not None:
+                from controller.runtime.logs import write_meta
+
+                stop = dict(meta.get("stop") or {}, requested_monotonic_s=requested,
+                            stop_to_vent_s=vented - requested)
+                write_meta(folder / "meta.json", dict(meta, stop=stop))
+        self.last = dict(cur, status=status, reason=reason)
+        self.current = None
+        self._done.notify_all()
+
+    # ----------------------------------------------------------------------- validation
+    def patient(self, patient_id: str | None) -> dict | None:
+        if patient_id is None:
+            return None
+        data = self.store.get_patient(patient_id)
+        if data is None:
+            raise ApiError(422, f"patient_id: no patient '{patient_id}' (create it with POST /api/patients)",
+                           "patient_id")
+        return data
+
+    def base_params(self, settings: PatientSettings | None) -> tuple[OrthosisParams, str | None]:
+        if settings is None or settings.params_file is None:
+            return self.params, self.params_file
+        from controller.runtime.files import load_params
+
+        try:
+            path = self.store.params_path(settings.params_file)
+            return load_params(path), str(path)
+        except (StoreError, ParameterError) as error:
+            raise ApiError(422, f"settings.params_file: {error}", "settings.params_file") from None
+
+    def check_settings(self, settings: PatientSettings) -> None:
+        """A patient's settings: parameters file readable, ranges of motion inside the orthosis's."""
+        params, _ = self.base_params(settings)
+        for joint, (lo, hi) in zip(JOINT_NAMES, params.joints.rom_rad):
+            rom = getattr(settings, f"{joint}_rom_rad")
+            if rom is None:
+                continue
+            if not rom[0] < rom[1]:
+                raise ApiError(422, f"settings.{joint}_rom_rad: lower limit {rom[0]} is not below the upper "
+                                    f"limit {rom[1]}", f"settings.{joint}_rom_rad")
+            if rom[0] < lo - 1e-12 or rom[1] > hi + 1e-12:
+                raise ApiError(422, f"settings.{joint}_rom_rad: [{rom[0]}, {rom[1]}] rad reaches beyond the "
+                                    f"orthosis's range of motion [{lo}, {hi}] rad (a patient's may only be narrower)",
+                               f"settings.{joint}_rom_rad")
+
+    def narrowed_params(self, patient: dict | None) -> tuple[OrthosisParams, str | None, PatientSettings | None]:
+        settings = PatientSettings.model_validate(patient["settings"]) if patient else None
+        params, params_file = self.base_params(settings)
+        if settings is not None:
+            self.check_settings(settings)
+            update = {f"{j}_rom_rad": tuple(getattr(settings, f"{j}_rom_rad")) for j in JOINT_NAMES
+                      if getattr(settings, f"{j}_rom_rad") is not None}
+            if update:
+                params = params.model_copy(update={"joints": params.joints.model_copy(update=update)})
+        return params, params_file, settings
+
+    def build(self, req: SessionRequest, session_id: str | None = None):
+        """SessionConfig, parameters, trajectory, model and the feasibility report; ApiError if refused."""
+        from controller.control.controllers import make_controller
+        from controller.control.feasibility import check_trajectory
+        from controller.control.trajectories import TrajectoryError
+        from controller.model.orthosis import OrthosisModel
+        from controller.runtime.session import SessionConfig, TrajectorySpec
+
+        if req.device != self.device:
+            raise ApiError(422, f"device: '{req.device}' is not available on this server (it runs the {self.device})",
+                           "device")
+        patient = self.patient(req.patient_id)
+        params, params_file, settings = self.narrowed_params(patient)
+        t = req.trajectory
+        file = None
+        if t.kind == "recorded" and t.recording_id is not None:
+            if self.store.get_recording(t.recording_id) is None:
+                raise ApiError(422, f"trajectory.recording_id: no recording '{t.recording_id}' "
+                                    "(upload it with POST /api/recordings)", "trajectory.recording_id")
+            file = str(self.store.recording_path(t.recording_id))
+        controller = req.controller or (settings.controller if settings else None) or "paper"
+        base_force = req.base_force_n if req.base_force_n is not None else (settings.base_force_n if settings else None)
+        spec = TrajectorySpec(
+            kind=t.kind,
+            frequency_hz=(t.frequency_hz or DEFAULT_FREQUENCY_HZ) if t.kind != "recorded" else None,
+            hip_mean_rad=t.hip_mean_rad, hip_amplitude_rad=t.hip_amplitude_rad,
+            knee_mean_rad=t.knee_mean_rad, knee_amplitude_rad=t.knee_amplitude_rad,
+            transition_s=t.transition_s, file=file, period_s=t.period_s)
+        config = SessionConfig(trajectory=spec, controller=controller, lag_compensation=req.lag_compensation,
+                               base_force_n=base_force, duration_s=req.duration_s, params_file=params_file,
+                               name=session_id)
+        try:
+            trajectory = spec.build()
+        except (TrajectoryError, ValueError) as error:
+            field = "trajectory.recording_id" if t.kind == "recorded" else "trajectory"
+            raise ApiError(422, f"{field}: {error}", field) from None
+        model = OrthosisModel.from_params(params)
+        rate = params.control.rate_hz
+        try:
+            ctrl = make_controller(controller, model, trajectory, base_force, req.lag_compensation, rate)
+            report = check_trajectory(trajectory, model, req.duration_s, rate, ctrl)
+        except (TrajectoryError, ValueError) as error:
+            raise ApiError(422, f"trajectory: {error}", "trajectory") from None
+        return config, params, trajectory, model, report, patient
+
+    @staticmethod
+    def feasibility_field(report, kind: str) -> str | None:
+        if report.ok:
+            return None
+        problem = report.problems[0]
+        if problem.limit == "range_of_motion":
+            return f"trajectory.{problem.joint}_amplitude_rad" if problem.joint in JOINT_NAMES else "trajectory"
+        if problem.limit == "muscle_capacity":
+            return "trajectory.period_s" if kind == "recorded" else "trajectory.frequency_hz"
+        return "controller"
+
+    def refuse_infeasible(self, report, req: SessionRequest, patient: dict | None) -> None:
+        if report.ok:
+            return
+        field = self.feasibility_field(report, req.trajectory.kind)
+        message = report.first_message()
+        if patient is not None and report.problems[0].limit == "range_of_motion":
+            message += f" (the range of motion of patient {patient['id']}, narrower than the orthosis's)"
+        raise ApiError(422, f"{field}: the orthosis cannot follow this trajectory: {message}", field, "feasibility")
+
+    # ---------------------------------------------------------------------- operations
+    def busy(self) -> bool:
+        return self.current is not None
+
+    def create(self, req: SessionRequest) -> dict:
+        if self.busy():
+            raise ApiError(409, f"the device is busy with session {self.current['id']}; stop it first", None, "busy")
+        start = _dt.datetime.now(_dt.timezone.utc)
+        kind = req.trajectory.kind
+        session_id = f"{start:%Y%m%dT%H%M%S}Z-{kind}-{secrets.token_hex(3)}"
+        config, params, trajectory, model, report, patient = self.build(req, session_id)
+        self.refuse_infeasible(report, req, patient)
+        folder = self.store.session_dir(session_id)
+        with self._lock:
+            if self.current is not None:
+                raise ApiError(409, f"the device is busy with session {self.current['id']}; stop it first", None,
+                               "busy")
+            self._session_no += 1
+            no = self._session_no
+            row = {"id": session_id, "patient_id": req.patient_id, "status": "pending", "reason": None,
+                   "created": start.isoformat(), "ended_at": None, "trajectory_kind": kind,
+                   "controller": config.controller, "notes": req.notes}
+            write_server_file(folder, {"format": "airgait-server-session/1", "patient_id": req.patient_id,
+                                       "notes": req.notes, "request": req.model_dump(mode="json")})
+            self.store.add_session(row)
+            self.current = {"id": session_id, "session_no": no, "status": "pending"}
+            self._ids[no] = session_id
+            job = {"session_no": no, "config": config.model_dump(mode="json"),
+                   "params": params.model_dump(mode="json"), "out_dir": str(self.store.root)}
+            try:
+                self.loop.submit(job)
+            except Exception as error:
+                self._finish(no, "aborted", f"the loop process could not take the session: {error}")
+                raise ApiError(503, "the loop process is not available; try again", None, "unavailable") from None
+        return self.session_out(session_id)
+
+    def emergency_stop(self) -> dict:
+        """Vent every muscle at once, whatever runs (a flag the loop reads every period)."""
+        loop = self._loop
+        if loop is not None:
+            loop.emergency_stop()
+        cur = self.current
+        if cur is None:
+            return {"stopped": False, "session_id": None, "status": None,
+                    "detail": "no session was running; the stop flag is set for any that starts before it clears"}
+        cur["stop_requested_monotonic_s"] = time.monotonic()
+        return {"stopped": True, "session_id": cur["id"], "status": cur["status"],
+                "detail": "emergency stop: every muscle vents at once"}
+
+    def soft_stop(self, session_id: str) -> dict:
+        cur = self.current
+        if cur is not None and cur["id"] == session_id:
+            # TODO(merge): soft stop ramps the leg to rest (retreat) once the runtime has soft_stop;
+            # today the loop process treats it as the emergency stop (vents at once).
+            self.loop.soft_stop()
+            cur["stop_requested_monotonic_s"] = time.monotonic()
+            return {"stopped": True, "session_id": session_id, "status": cur["status"],
+                    "detail": "stopping (today: vented at once; the ramp to rest comes with the runtime's soft stop)"}
+        row = self.store.get_session(session_id)
+        if row is None:
+            raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+        return {"stopped": False, "session_id": session_id, "status": row["status"],
+                "detail": f"session is not running (it is {row['status']})"}
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while self.current is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._done.wait(min(left, 0.1))
+        return True
+
+    # -------------------------------------------------------------------------- reading
+    def live(self) -> dict[str, Any] | None:
+        if self._loop is None:
+            return None
+        from controller.runtime.worker import read_live
+
+        record = read_live(self._loop.live)
+        if record is None:
+            return None
+        record["session_id"] = self._ids.get(int(record["session_no"]))
+        return record
+
+    def session_out(self, session_id: str, row: dict | None = None) -> dict:
+        row = row or self.store.get_session(session_id)
+        if row is None:
+            raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+        out = dict(row)
+        cur = self.current
+        live = None
+        if cur is not None and cur["id"] == session_id:
+            out["status"] = cur["status"]
+            rec = self.live()
+            if rec is not None and rec["session_id"] == session_id:
+                live = {k: rec[k] for k in ("time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad",
+                                            "lateness_s", "periods", "phase")}
+        base = f"/api/sessions/{session_id}"
+        out["links"] = {"self": base, "log": f"{base}/log.csv", "meta": f"{base}/meta.json", "stop": f"{base}/stop"}
+        out["live"] = json_safe(live)
+        out["metrics"] = out["timing"] = None
+        if out["status"] not in ("pending", "running", "approaching", "retreating"):
+            meta = read_meta(self.store.session_dir(session_id))
+            if meta:
+                out["metrics"] = json_safe(meta.get("metrics"))
+                out["timing"] = json_safe({k: meta.get(k) for k in ("pacer", "lateness", "realtime", "stop",
+                                                                    "periods", "rate_hz") if k in meta})
+        if out["status"] not in ("pending", "approaching", "running", "retreating", "completed", "stopped",
+                                 "aborted", "interrupted"):
+            out["status"] = "interrupted"
+        return out
+
+
+def stop_to_vent_s(meta: dict | None) -> float | None:
+    stop = (meta or {}).get("stop") or {}
+    a, b = stop.get("requested_monotonic_s"), stop.get("vented_monotonic_s")
+    if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)):
+        return None
+    return b - a
+
+
+__all__ = ["ApiError", "SessionManager", "TrajectoryRequest", "Path"]

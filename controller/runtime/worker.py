@@ -1,0 +1,425 @@
+"""The loop process: sessions run in a process of their own, apart from the web server.
+
+Measured on this kind of machine (CPython, 2 cores): a 1 kHz loop sharing a process with a busy
+thread wakes a median 3 ms late; alone in its process under full load its p99 is 2-3 ms; with
+SCHED_FIFO, 34-62 us. So the server (:class:`LoopProcess`, in the server's process) spawns one
+long-lived worker process (multiprocessing, ``spawn``) that asks for real-time scheduling, keeps
+the garbage collector off the hot path (frozen heap, collection off during a session) and runs
+one session at a time. They talk through:
+
+* a pipe, for the slow messages: ``start`` (a validated request) to the worker; ``started``,
+  ``finished``, ``failed`` back (a few per session; a reader thread in the server drains them);
+* shared memory, for everything fast and never blocking either side: the stop flags (emergency,
+  soft) the loop reads every period, and the latest live state (a seqlock record the loop
+  overwrites every period and the server reads whenever it likes: a reader always gets the
+  newest whole record, never a torn or an older one).
+
+The worker must not outlive its server: idle, it exits when the pipe closes; in a session, the
+stop check it makes every period also notices that its parent is gone (``os.getppid`` changes),
+so the loop vents and the worker exits, marking the session ``interrupted``.
+
+:func:`_start_loop` is the ONE place that calls the runtime's session API.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import multiprocessing as mp
+import os
+import struct
+import threading
+import time
+import traceback
+from array import array
+from pathlib import Path
+from typing import Any, Callable
+
+# Live record: seq, then the fields below (all doubles). seq is odd while the loop writes.
+LIVE_FIELDS: tuple[str, ...] = (
+    "seq", "session_no", "status_code", "time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad",
+    "p_hip_flexor_mpa", "p_hip_extensor_mpa", "p_knee_flexor_mpa", "p_knee_extensor_mpa",
+    "p_bi_flexor_mpa", "p_bi_extensor_mpa", "lateness_s", "phase_code", "periods",
+    "vented_monotonic_s", "stop_seen_monotonic_s",
+)
+_FMT = "<" + "d" * len(LIVE_FIELDS)
+_DATA_FMT = "<" + "d" * (len(LIVE_FIELDS) - 1)
+_SIZE = struct.calcsize(_FMT)
+_IDX = {name: i for i, name in enumerate(LIVE_FIELDS)}
+
+STATUS_CODES: tuple[str, ...] = ("idle", "pending", "approaching", "running", "completed", "stopped", "aborted",
+                                 "interrupted", "retreating")
+PHASES: tuple[str, ...] = ("approach", "run", "retreat")
+
+FLAG_STOP, FLAG_SOFT = 0, 1  # indices in the flags array
+
+
+class LiveState:
+    """The seqlock record in shared memory: one writer (the loop), any number of readers."""
+
+    def __init__(self, raw) -> None:
+        self.raw = raw  # a multiprocessing RawArray('b', _SIZE)
+        self._view = memoryview(raw).cast("B")
+        self._values = [0.0] * len(LIVE_FIELDS)
+        self._seq = 0.0
+
+    # writer side (the loop's process) -------------------------------------------------------
+    def write(self, **fields: float) -> None:
+        for name, value in fields.items():
+            self._values[_IDX[name]] = float(value)
+        self.commit()
+
+    def commit(self) -> None:
+        view, values = self._view, self._values
+        self._seq += 1.0
+        struct.pack_into("<d", view, 0, self._seq)  # odd: writing
+        struct.pack_into(_DATA_FMT, view, 8, *values[1:])
+        self._seq += 1.0
+        values[0] = self._seq
+        struct.pack_into("<d", view, 0, self._seq)  # even: a whole record
+
+    def set(self, name: str, value: float) -> None:
+        self._values[_IDX[name]] = float(value)
+
+    # reader side ----------------------------------------------------------------------------
+    def read(self) -> dict[str, float] | None:
+        """The newest whole record (None only if the writer never lets go, which it does)."""
+        view = self._view
+        for _ in range(1000):
+            (s1,) = struct.unpack_from("<d", view, 0)
+            if int(s1) % 2:
+                continue
+            values = struct.unpack_from(_FMT, view, 0)
+            (s2,) = struct.unpack_from("<d", view, 0)
+            if values[0] == s1 == s2:
+                return dict(zip(LIVE_FIELDS, values))
+        return None
+
+
+def _try_realtime(priority: int = 20) -> dict:
+    """Ask for SCHED_FIFO; say whether it worked (meta.json keeps the answer)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return {"policy": "default", "realtime": False, "error": "no sched_setscheduler on this system"}
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return {"policy": "SCHED_FIFO", "priority": priority, "realtime": True, "error": None}
+    except (OSError, PermissionError) as error:
+        return {"policy": "SCHED_OTHER", "realtime": False, "error": f"SCHED_FIFO refused: {error.strerror or error}"}
+
+
+class _StopWatch:
+    """The loop's stop signal: the emergency or soft flag, or the server gone (checked every period)."""
+
+    def __init__(self, flags, parent_pid: int, live: LiveState) -> None:
+        self.flags = flags
+        self.parent_pid = parent_pid
+        self.live = live
+        self.cause: str | None = None
+        self.seen_monotonic_s = 0.0
+
+    def is_set(self) -> bool:
+        if self.cause is not None:
+            return True
+        flags = self.flags
+        if flags[FLAG_STOP]:
+            cause = "emergency"
+        elif flags[FLAG_SOFT]:
+            cause = "soft"
+        elif os.getppid() != self.parent_pid:
+            cause = "server_gone"
+        else:
+            return False
+        self.cause = cause
+        self.seen_monotonic_s = time.monotonic()
+        self.live.set("stop_seen_monotonic_s", self.seen_monotonic_s)
+        return True
+
+
+def _vent_probe(device, on_vent: Callable[[], None]):
+    """The device, with the instant of its first vent recorded (stop-to-vent is measured at the device)."""
+    from controller.interface.device import Device
+
+    class VentProbe(Device):
+        kind = device.kind
+
+        def open(self) -> None:
+            device.open()
+
+        def close(self) -> None:
+            device.close()
+
+        def advance_to(self, time_s: float) -> None:
+            device.advance_to(time_s)
+
+        def read(self):
+            return device.read()
+
+        def command(self, pressure_mpa) -> None:
+            device.command(pressure_mpa)
+
+        def vent(self) -> None:
+            device.vent()
+            on_vent()
+
+        def describe(self) -> dict:
+            return device.describe()
+
+    return VentProbe()
+
+
+def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent):
+    """THE adapter to the runtime's session API (one function, so the lead can switch it at merge).
+
+    Today's API: ``run_session(config, out_dir, paced=True, stop=..., observer=..., params=..., device=...)``.
+    TODO(merge): with the device branch, build the device with
+    ``make_device("simulator", ..., realtime=True)`` (it starts hanging at rest; approach and
+    retreat phases come from the runtime), pass ``soft_stop=`` a signal that reads
+    ``flags[FLAG_SOFT]`` and keep ``stop`` for the emergency flag and the server-gone check.
+    UNTIL THEN THE SOFT STOP IS THE EMERGENCY STOP: ``_StopWatch`` fires on either flag, and the
+    loop vents at once (no ramp to rest).
+    """
+    from controller.control.safety import SafetyLayer
+    from controller.devices.simulated import SimulatedDevice
+    from controller.interface.device import Measurement
+    from controller.runtime.session import prepare, run_session
+
+    # As run_session builds its default device today: the simulator at the reference's first state.
+    prep = prepare(config, params)
+    r0 = prep.trajectory.sample(0.0)
+    first = prep.controller.settled_pressure_mpa(r0, Measurement(0.0, r0.hip_rad, r0.knee_rad))
+    safe0 = SafetyLayer(prep.params).filter(0.0, (r0.hip_rad, r0.knee_rad), first)
+    device = SimulatedDevice(prep.params, 1.0 / prep.rate_hz, prep.effects, config.seed,
+                             initial_state=(r0.hip_rad, r0.knee_rad, r0.hip_rad_s, r0.knee_rad_s),
+                             initial_pressure_mpa=safe0.pressure_mpa)
+    return run_session(config, out_dir, paced=True, stop=stop, observer=observer, params=params,
+                       device=_vent_probe(device, on_vent))
+
+
+def lateness_stats(lateness_s, period_s: float) -> dict:
+    """p50, p99, max, overruns (periods later than one period) and the longest run of them."""
+    values = sorted(lateness_s)
+    n = len(values)
+    if n == 0:
+        return {"periods": 0}
+
+    def q(p: float) -> float:
+        return values[min(n - 1, int(math.ceil(p * n)) - 1)]
+
+    streak = longest = overruns = 0
+    for v in lateness_s:
+        if v > period_s:
+            overruns += 1
+            streak += 1
+            longest = max(longest, streak)
+        else:
+            streak = 0
+    return {"periods": n, "p50_s": q(0.50), "p99_s": q(0.99), "max_s": values[-1], "overruns": overruns,
+            "longest_overrun_streak": longest}
+
+
+def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, realtime: dict) -> None:
+    from controller.model.params import params_from_dict
+    from controller.runtime.logs import write_meta
+    from controller.runtime.session import SessionConfig, SessionError
+
+    session_no = job["session_no"]
+    live.write(session_no=session_no, status_code=STATUS_CODES.index("pending"), periods=0, time_s=0.0,
+               vented_monotonic_s=0.0, stop_seen_monotonic_s=0.0, lateness_s=0.0, phase_code=1)
+    stop = _StopWatch(flags, parent_pid, live)
+    try:
+        config = SessionConfig.model_validate(job["config"])
+        params = params_from_dict(job["params"], "the server's request")
+    except Exception as error:  # the server validated it; a failure here is a bug, reported
+        conn.send(("failed", session_no, f"{type(error).__name__}: {error}"))
+        return
+    period = 1.0 / (config.rate_hz or params.control.rate_hz)
+    # Per-period wake-up as seen by the observer: perf_counter minus the period's nominal time.
+    # The smallest such offset is the loop's own compute time; lateness is measured above it.
+    seen = array("d")
+    best = [math.inf]
+    running_code = float(STATUS_CODES.index("running"))
+    set_ = live.set
+    perf = time.perf_counter
+    names = ("p_hip_flexor_mpa", "p_hip_extensor_mpa", "p_knee_flexor_mpa", "p_knee_extensor_mpa",
+             "p_bi_flexor_mpa", "p_bi_extensor_mpa")
+    values = live._values
+    i_time, i_href, i_kref, i_hip, i_knee = (_IDX[n] for n in ("time_s", "hip_ref_rad", "knee_ref_rad",
+                                                               "hip_rad", "knee_rad"))
+    i_p = [_IDX[n] for n in names]
+    i_late, i_periods, i_status = _IDX["lateness_s"], _IDX["periods"], _IDX["status_code"]
+
+    def observer(s) -> None:
+        off = perf() - s.time_s
+        seen.append(off)
+        if off < best[0]:
+            best[0] = off
+        values[i_time] = s.time_s
+        values[i_href] = s.ref.hip_rad
+        values[i_kref] = s.ref.knee_rad
+        values[i_hip] = s.meas.hip_rad
+        values[i_knee] = s.meas.knee_rad
+        p = s.pressure_mpa
+        for k in range(6):
+            values[i_p[k]] = p[k]
+        values[i_late] = off - best[0]
+        values[i_periods] += 1.0
+        values[i_status] = running_code
+        live.commit()
+
+    def on_vent() -> None:
+        if not values[_IDX["vented_monotonic_s"]]:
+            set_("vented_monotonic_s", time.monotonic())
+            live.commit()
+
+    conn.send(("started", session_no, {"realtime": realtime}))
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        result = _start_loop(config, Path(job["out_dir"]), params, stop, observer, on_vent)
+    except SessionError as error:
+        gc.enable()
+        live.write(status_code=STATUS_CODES.index("aborted"))
+        conn.send(("failed", session_no, str(error)))
+        return
+    except Exception as error:
+        gc.enable()
+        live.write(status_code=STATUS_CODES.index("aborted"))
+        conn.send(("failed", session_no, f"{type(error).__name__}: {error} ({traceback.format_exc(limit=3)!r})"))
+        return
+    finally:
+        gc.enable()
+        gc.unfreeze()
+    floor = min(seen) if len(seen) else 0.0
+    timing = lateness_stats([v - floor for v in seen], period)
+    timing["measured"] = ("observer time minus the period's nominal time, above the least such offset "
+                          "(includes the loop's compute-time jitter: an upper bound on wake-up lateness)")
+    ended, reason = result.loop.ended, result.loop.reason
+    if stop.cause == "server_gone":
+        ended, reason = "interrupted", "the server went away (killed or crashed); the loop vented and exited"
+    elif stop.cause == "emergency":
+        reason = "emergency stop (POST /api/stop): every muscle vented at once"
+    elif stop.cause == "soft":
+        # TODO(merge): a real soft stop ramps to rest (retreat phase); until then it vents at once.
+        reason = "stop requested (POST /api/sessions/{id}/stop); vented at once: soft retreat not wired yet"
+    vented = values[_IDX["vented_monotonic_s"]]
+    meta = dict(result.meta)
+    meta.update(ended=ended, reason=reason, realtime=realtime, lateness=timing,
+                stop={"cause": stop.cause, "requested_monotonic_s": job.get("stop_requested_monotonic_s"),
+                      "seen_by_loop_monotonic_s": stop.seen_monotonic_s or None,
+                      "vented_monotonic_s": vented or None})
+    write_meta(result.folder / "meta.json", meta)
+    live.write(status_code=STATUS_CODES.index(ended if ended in STATUS_CODES else "aborted"))
+    if stop.cause != "server_gone":
+        conn.send(("finished", session_no, {"ended": ended, "reason": reason, "vented_monotonic_s": vented,
+                                            "stop_seen_monotonic_s": stop.seen_monotonic_s}))
+
+
+def worker_main(conn, live_raw, flags, parent_pid: int) -> None:
+    """The loop process's main: one session at a time, until the pipe closes or the server dies."""
+    realtime = _try_realtime()
+    # The heavy imports once, before any session (and before the heap is frozen for the GC).
+    import controller.runtime.session  # noqa: F401
+
+    live = LiveState(live_raw)
+    while True:
+        try:
+            if not conn.poll(0.25):
+                if os.getppid() != parent_pid:
+                    break
+                continue
+            message = conn.recv()
+        except (EOFError, OSError):
+            break
+        if message[0] == "quit":
+            break
+        if message[0] == "start":
+            _run_one(message[1], conn, live, flags, parent_pid, realtime)
+            if os.getppid() != parent_pid:
+                break
+
+
+class LoopProcess:
+    """The server's handle on the loop process: spawn, submit, stop, read the live state."""
+
+    def __init__(self, on_message: Callable[[tuple], None]) -> None:
+        self._ctx = mp.get_context("spawn")
+        self.live_raw = self._ctx.RawArray("b", _SIZE)
+        self.flags = self._ctx.RawArray("b", 2)
+        self.live = LiveState(self.live_raw)
+        self._on_message = on_message
+        self._send_lock = threading.Lock()
+        self.process = None
+        self._conn = None
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.is_alive()
+
+    def start(self) -> None:
+        if self.alive:
+            return
+        parent, child = self._ctx.Pipe()
+        self.process = self._ctx.Process(target=worker_main, args=(child, self.live_raw, self.flags, os.getpid()),
+                                         name="airgait-loop", daemon=True)
+        self.process.start()
+        child.close()
+        self._conn = parent
+        threading.Thread(target=self._read, args=(parent,), name="airgait-loop-reader", daemon=True).start()
+
+    def _read(self, conn) -> None:
+        while True:
+            try:
+                message = conn.recv()
+            except (EOFError, OSError):
+                self._on_message(("exited",))
+                return
+            try:
+                self._on_message(message)
+            except Exception:  # a bug in the handler must not stop the reader
+                traceback.print_exc()
+
+    def submit(self, job: dict) -> None:
+        self.start()
+        with self._send_lock:
+            self.flags[FLAG_STOP] = 0
+            self.flags[FLAG_SOFT] = 0
+            self._conn.send(("start", job))
+
+    def emergency_stop(self) -> None:
+        self.flags[FLAG_STOP] = 1
+
+    def soft_stop(self) -> None:
+        self.flags[FLAG_SOFT] = 1
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop whatever runs (vents), let the worker finish its log, then end it."""
+        self.flags[FLAG_STOP] = 1
+        if self.process is None or self._conn is None:
+            self.process = None
+            return
+        try:
+            with self._send_lock:
+                self._conn.send(("quit",))
+        except (OSError, ValueError):
+            pass
+        self.process.join(timeout_s)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(2.0)
+        try:
+            self._conn.close()
+        except OSError:
+            pass
+        self.process = None
+
+
+def read_live(live: LiveState) -> dict[str, Any] | None:
+    record = live.read()
+    if record is None:
+        return None
+    code = int(record["status_code"])
+    record["status"] = STATUS_CODES[code] if 0 <= code < len(STATUS_CODES) else "idle"
+    phase = int(record["phase_code"])
+    record["phase"] = PHASES[phase] if 0 <= phase < len(PHASES) else "run"
+    return record
