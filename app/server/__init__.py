@@ -139,7 +139,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         return {"status": "ok", "version": __version__}
 
     @app.get("/api/orthosis", response_model=OrthosisOut, responses=GUARDED, tags=["system"])
-    def orthosis():
+    async def orthosis():
         from controller.model.facts import (CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, JOINT_NAMES, MUSCLE_NAMES,
                                             PAPER_SINE_RAD)
 
@@ -191,18 +191,18 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         return out
 
     @app.get("/api/sessions", response_model=SessionList, responses=GUARDED, tags=["sessions"])
-    def list_sessions(patient_id: Annotated[str | None, Query(pattern=ID_PATTERN, max_length=96)] = None,
+    async def list_sessions(patient_id: Annotated[str | None, Query(pattern=ID_PATTERN, max_length=96)] = None,
                       status: Literal[STATUSES] | None = None,
                       limit: Annotated[int, Query(ge=1, le=200)] = 50,
                       offset: Annotated[int, Query(ge=0, le=10**9)] = 0):
         mgr = manager()
         rows, total = mgr.store.list_sessions(patient_id, status, limit, offset)
-        return {"items": [mgr.session_out(r["id"], r) for r in rows], "total": total, "limit": limit,
+        return {"items": [mgr.session_out(r["id"], r, detail=False) for r in rows], "total": total, "limit": limit,
                 "offset": offset}
 
     @app.get("/api/sessions/{session_id}", response_model=SessionOut, responses={**GUARDED, **NOT_FOUND},
              tags=["sessions"])
-    def get_session(session_id: SessionId):
+    async def get_session(session_id: SessionId):
         return manager().session_out(session_id)
 
     @app.post("/api/sessions/{session_id}/stop", response_model=StopOut, responses={**GUARDED, **NOT_FOUND},
@@ -260,7 +260,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
     @app.get("/api/sessions/{session_id}/meta.json", tags=["sessions"],
              responses={**GUARDED, **NOT_FOUND, 200: {"content": {"application/json": {"schema": {"type": "object"}}},
                                                       "description": "meta.json (docs/formats.md)"}})
-    def get_meta(session_id: SessionId):
+    async def get_meta(session_id: SessionId):
         path = _session_file(session_id, "meta.json")
         import json
 
@@ -308,12 +308,12 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         return info
 
     @app.get("/api/recordings", response_model=list[RecordingOut], responses=GUARDED, tags=["recordings"])
-    def list_recordings():
+    async def list_recordings():
         return manager().store.list_recordings()
 
     # -------------------------------------------------------------------------- patients
     @app.get("/api/patients", response_model=list[PatientOut], responses=GUARDED, tags=["patients"])
-    def list_patients():
+    async def list_patients():
         return manager().store.list_patients()
 
     @app.post("/api/patients", response_model=PatientOut, status_code=201, tags=["patients"],
@@ -330,7 +330,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
 
     @app.get("/api/patients/{patient_id}", response_model=PatientOut, responses={**GUARDED, **NOT_FOUND},
              tags=["patients"])
-    def get_patient(patient_id: PatientId):
+    async def get_patient(patient_id: PatientId):
         data = manager().store.get_patient(patient_id)
         if data is None:
             raise ApiError(404, f"no patient '{patient_id}'", None, "not_found")

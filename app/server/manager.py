@@ -313,7 +313,8 @@ class SessionManager:
         record["session_id"] = self._ids.get(int(record["session_no"]))
         return record
 
-    def session_out(self, session_id: str, row: dict | None = None) -> dict:
+    def session_out(self, session_id: str, row: dict | None = None, detail: bool = True) -> dict:
+        """A session for the client; ``detail``: with metrics and timing from meta.json."""
         row = row or self.store.get_session(session_id)
         if row is None:
             raise ApiError(404, f"no session '{session_id}'", None, "not_found")
@@ -330,7 +331,7 @@ class SessionManager:
         out["links"] = {"self": base, "log": f"{base}/log.csv", "meta": f"{base}/meta.json", "stop": f"{base}/stop"}
         out["live"] = json_safe(live)
         out["metrics"] = out["timing"] = None
-        if out["status"] not in ("pending", "running", "approaching", "retreating"):
+        if detail and out["status"] not in ("pending", "running", "approaching", "retreating"):
             meta = read_meta(self.store.session_dir(session_id))
             if meta:
                 out["metrics"] = json_safe(meta.get("metrics"))
