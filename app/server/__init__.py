@@ -95,7 +95,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
             await asyncio.to_thread(mgr.close)
             store.close()
 
-    app = FastAPI(title="AIRGAIT session server", version=__version__, lifespan=lifespan,
+    app = FastAPI(title="AIRGAIT session server", version=__version__, lifespan=lifespan, redirect_slashes=False,
                   description="Sessions on the AIRGAIT orthosis (simulator or rig). Every /api route but "
                               "GET /api/health needs `Authorization: Bearer TOKEN` or the session cookie. "
                               "The websocket /api/live streams LiveMessage (components.schemas).")

@@ -11,7 +11,7 @@ from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER
 
 from .store import ID_PATTERN
 
-MAX_FREQUENCY_HZ = 2.0  # twice the paper's fastest test; the feasibility check refuses most of it anyway
+MAX_FREQUENCY_HZ = 10.0  # a sanity bound; the feasibility check refuses what the muscles cannot follow (~3-4 Hz)
 MAX_DURATION_S = 4 * 3600.0  # a long therapy session
 MAX_PERIOD_S = 20.0
 STATUSES = ("pending", "approaching", "running", "retreating", "completed", "stopped", "aborted", "interrupted")
