@@ -79,12 +79,20 @@ class ServerProcess:
         else:
             raise RuntimeError("airgait serve did not come up")
         # The loop process is spawned at start-up (eager); wait until it is there.
-        while time.monotonic() < deadline and not children_of(self.proc.pid):
+        while time.monotonic() < deadline and not self.loop_pids():
             time.sleep(0.05)
         return self
 
     def loop_pids(self) -> list[int]:
-        return children_of(self.proc.pid) if self.proc else []
+        """The loop process (multiprocessing's spawn child; the resource tracker is not it)."""
+        out = []
+        for pid in children_of(self.proc.pid) if self.proc else []:
+            try:
+                if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    out.append(pid)
+            except OSError:
+                pass
+        return out
 
     def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 15.0) -> int | None:
         if self.proc is None:

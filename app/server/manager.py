@@ -42,6 +42,7 @@ class SessionManager:
         self._session_no = 0
         self._ids: dict[int, str] = {}
         self.current: dict | None = None
+        self._closing = False
         self._done = threading.Condition(self._lock)
 
     # ------------------------------------------------------------------------- lifecycle
@@ -60,6 +61,7 @@ class SessionManager:
 
     def close(self, wait_s: float = 5.0) -> None:
         with self._lock:
+            self._closing = True
             running = self.current is not None
             if running and self._loop is not None:
                 self._loop.emergency_stop()
@@ -100,17 +102,21 @@ class SessionManager:
         cur = self.current
         if cur is None or cur["session_no"] != session_no:
             return
+        if self._closing and status == "stopped":
+            reason = "the server shut down (SIGINT/SIGTERM) during the session: stopped and vented"
         self.store.update_session(cur["id"], status=status, reason=reason, ended_at=now_iso())
         requested, vented = cur.get("stop_requested_monotonic_s"), cur.get("vented_monotonic_s")
-        if requested and vented:
-            folder = self.store.session_dir(cur["id"])
-            meta = read_meta(folder)
-            if meta is not None:
-                from controller.runtime.logs import write_meta
+        folder = self.store.session_dir(cur["id"])
+        meta = read_meta(folder)
+        if meta is not None and (self._closing or (requested and vented)):
+            from controller.runtime.logs import write_meta
 
-                stop = dict(meta.get("stop") or {}, requested_monotonic_s=requested,
-                            stop_to_vent_s=vented - requested)
-                write_meta(folder / "meta.json", dict(meta, stop=stop))
+            if requested and vented:
+                meta["stop"] = dict(meta.get("stop") or {}, requested_monotonic_s=requested,
+                                    stop_to_vent_s=vented - requested)
+            if meta.get("ended") == status:
+                meta["reason"] = reason
+            write_meta(folder / "meta.json", meta)
         self.last = dict(cur, status=status, reason=reason)
         self.current = None
         self._done.notify_all()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -18,7 +18,8 @@ STATUSES = ("pending", "approaching", "running", "retreating", "completed", "sto
 Status = Literal[STATUSES]
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
-Angle = Field(ge=-math.pi, le=math.pi)
+# A [low, high] pair (a list in the schema: OpenAPI 3.1 has no tuple form FastAPI writes correctly).
+Pair = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
 
 
 class TrajectoryRequest(BaseModel):
@@ -118,8 +119,8 @@ class PreviewOut(BaseModel):
 class PatientSettings(BaseModel):
     model_config = _STRICT
 
-    hip_rom_rad: tuple[float, float] | None = Field(default=None, description="narrower than the orthosis's")
-    knee_rom_rad: tuple[float, float] | None = None
+    hip_rom_rad: Pair | None = Field(default=None, description="narrower than the orthosis's")
+    knee_rom_rad: Pair | None = None
     base_force_n: float | None = Field(default=None, ge=0.0, le=1000.0)
     controller: Literal[CONTROLLER_NAMES] | None = None
     params_file: str | None = Field(default=None, pattern=ID_PATTERN,
@@ -166,10 +167,10 @@ class OrthosisOut(BaseModel):
     name: str
     muscles: list[str]
     joints: list[str]
-    rom_rad: dict[str, tuple[float, float]]
-    end_stops_rad: dict[str, tuple[float, float]]
-    pressure_range_mpa: tuple[float, float]
-    frequency_range_hz: tuple[float, float]
+    rom_rad: dict[str, Pair]
+    end_stops_rad: dict[str, Pair]
+    pressure_range_mpa: Pair
+    frequency_range_hz: Pair
     max_duration_s: float
     rate_hz: float
     base_force_n: float

@@ -80,11 +80,15 @@ class Guard:
         kind = scope["type"]
         if kind not in ("http", "websocket"):
             return await self.app(scope, receive, send)
-        headers = {}
+        headers: dict[str, str] = {}
+        hosts_sent = []
         for key, value in scope.get("headers") or ():
-            headers.setdefault(key.decode("latin-1").lower(), value.decode("latin-1"))
+            name = key.decode("latin-1").lower()
+            if name == "host":
+                hosts_sent.append(value.decode("latin-1"))
+            headers.setdefault(name, value.decode("latin-1"))
         status, message = None, None
-        if _host_name(headers.get("host", "")) not in self.hosts:
+        if not hosts_sent or any(_host_name(h) not in self.hosts for h in hosts_sent):
             status, message = 400, "Host header is not this server's (DNS rebinding refused)"
         elif "origin" in headers and not self._origin_ok(headers["origin"]):
             status, message = 403, "Origin is not this server's (cross-site request refused)"
