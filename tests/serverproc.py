@@ -147,27 +147,31 @@ async def _poller(client: httpx.AsyncClient, session_id: str | None, until, inte
         await asyncio.sleep(max(0.0, interval_s - (time.monotonic() - t0)))
 
 
-async def _watcher(port: int, stop_at: float, stats: dict) -> None:
+async def _watcher(port: int, until, stats: dict) -> None:
+    """A live client: its rate is counted while a session streams (first to last state message)."""
     import websockets
 
     uri = f"ws://127.0.0.1:{port}/api/live"
-    count, last_seq, older = 0, -1, 0
+    count, last_seq, older, first_t, last_t = 0, -1, 0, None, None
     async with websockets.connect(uri, additional_headers={"Authorization": f"Bearer {TOKEN}"},
-                                  origin=None) as ws:
-        t0 = time.monotonic()
-        while time.monotonic() < stop_at:
+                                  close_timeout=1.0) as ws:
+        while not until():
             try:
-                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.01, stop_at - time.monotonic()))
+                raw = await asyncio.wait_for(ws.recv(), timeout=0.2)
             except asyncio.TimeoutError:
-                break
+                continue
             msg = json.loads(raw)
             if msg["type"] == "state":
+                now = time.monotonic()
+                first_t = now if first_t is None else first_t
+                last_t = now
                 count += 1
                 if msg["seq"] <= last_seq:
                     older += 1
                 last_seq = msg["seq"]
-        stats["ws_rates_hz"].append(count / max(1e-9, time.monotonic() - t0))
-        stats["ws_older"] += older
+    if count >= 2:
+        stats["ws_rates_hz"].append((count - 1) / (last_t - first_t))
+    stats["ws_older"] += older
 
 
 def _new_stats() -> dict:
@@ -187,34 +191,28 @@ def run_load(server: ServerProcess, duration_s: float = 20.0, pollers: int = 50,
              poll_interval_s: float = 0.5, stop_tries: int = 50) -> dict:
     """A session of ``duration_s`` at 200 Hz under load (``pollers`` clients each polling every
     ``poll_interval_s``, ``websockets_n`` live streams), then ``stop_tries`` emergency stops under
-    the same polling load, timed from the request to the vent at the device."""
-    return asyncio.run(_run_load(server, duration_s, pollers, websockets_n, poll_interval_s, stop_tries))
+    the same polling load, timed from the request to the vent at the device.
 
-
-async def _run_load(server, duration_s, pollers, websockets_n, poll_interval_s, stop_tries) -> dict:
-    limits = httpx.Limits(max_connections=4, max_keepalive_connections=4)
-    clients = [httpx.AsyncClient(base_url=server.base, headers=server.headers, timeout=10.0, limits=limits)
-               for _ in range(pollers + 1)]
-    main = clients[-1]
-    try:
-        r = await main.post("/api/sessions", json={"trajectory": {"kind": "sine", "frequency_hz": 0.5},
-                                                   "duration_s": duration_s})
+    The load comes from a process of its own (as 50 browsers would); the session is started and
+    stopped from this one, as the therapist's page would."""
+    with httpx.Client(base_url=server.base, headers=server.headers, timeout=10.0) as main:
+        load = _LoadProcess(server, pollers, websockets_n, poll_interval_s)
+        r = main.post("/api/sessions", json={"trajectory": {"kind": "sine", "frequency_hz": 0.5},
+                                             "duration_s": duration_s})
         r.raise_for_status()
         sid = r.json()["id"]
-        await _wait_status(main, sid, ("running",), 20.0)
-        stats = _new_stats()
-        stop_at = time.monotonic() + duration_s
-        until = lambda: time.monotonic() >= stop_at  # noqa: E731
-        await asyncio.gather(*[_poller(c, sid, until, poll_interval_s, stats) for c in clients[:pollers]],
-                             *[_watcher(server.port, stop_at, stats) for _ in range(websockets_n)])
-        done = await _wait_status(main, sid, ("completed", "stopped", "aborted"), duration_s + 10)
-        meta = (await main.get(f"/api/sessions/{sid}/meta.json")).json()
+        load.go(sid)
+        wait_status(main, sid, ("completed", "stopped", "aborted"), duration_s + 20)
+        stats = load.finish()
+        done = wait_status(main, sid, ("completed", "stopped", "aborted"), duration_s + 10)
+        meta = main.get(f"/api/sessions/{sid}/meta.json").json()
         lateness = meta.get("lateness") or {}
+        span = stats["span_s"] or duration_s
         result = {
-            "session_id": sid, "status": done["status"], "duration_s": duration_s, "pollers": pollers,
+            "session_id": sid, "status": done["status"], "duration_s": duration_s, "load_span_s": span, "pollers": pollers,
             "poll_interval_s": poll_interval_s, "websockets": websockets_n,
             "requests": stats["requests"], "failed_requests": stats["failed"],
-            "request_rate_hz": stats["requests"] / duration_s,
+            "request_rate_hz": stats["requests"] / span,
             "request_p50_ms": 1000 * quantile(stats["latency_s"], 0.5),
             "request_p99_ms": 1000 * quantile(stats["latency_s"], 0.99),
             "ws_rate_min_hz": min(stats["ws_rates_hz"]) if stats["ws_rates_hz"] else 0.0,
@@ -226,39 +224,91 @@ async def _run_load(server, duration_s, pollers, websockets_n, poll_interval_s, 
             "periods": lateness.get("periods"), "pacer": meta.get("pacer"), "realtime": meta.get("realtime"),
         }
         # Emergency stops under the same polling load.
-        latencies, failures = [], 0
-        stats2 = _new_stats()
-        finished = False
-        poll_tasks = [asyncio.create_task(_poller(c, None, lambda: finished, poll_interval_s, stats2))
-                      for c in clients[:pollers]]
+        latencies, server_side, failures = [], [], 0
+        load = _LoadProcess(server, pollers, 0, poll_interval_s)
+        load.go("-")
         for _ in range(stop_tries):
-            r = await main.post("/api/sessions", json={"duration_s": 60.0})
+            r = main.post("/api/sessions", json={"duration_s": 60.0})
             if r.status_code != 201:
                 failures += 1
-                await asyncio.sleep(0.2)
+                time.sleep(0.2)
                 continue
             sid = r.json()["id"]
-            while (await main.get(f"/api/sessions/{sid}")).json().get("live") is None:
-                await asyncio.sleep(0.02)
-            await asyncio.sleep(0.05)
+            deadline = time.monotonic() + 20
+            while main.get(f"/api/sessions/{sid}").json().get("live") is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            time.sleep(0.05)
             t_send = time.monotonic()
-            await main.post("/api/stop")
-            await _wait_status(main, sid, ("completed", "stopped", "aborted", "interrupted"), 10.0)
-            stop = (await main.get(f"/api/sessions/{sid}/meta.json")).json().get("stop") or {}
+            main.post("/api/stop")
+            wait_status(main, sid, ("completed", "stopped", "aborted", "interrupted"), 10.0)
+            stop = main.get(f"/api/sessions/{sid}/meta.json").json().get("stop") or {}
             vented = stop.get("vented_monotonic_s")
             if vented is None:
                 failures += 1
             else:
                 latencies.append(vented - t_send)
-        finished = True
-        await asyncio.gather(*poll_tasks, return_exceptions=True)
-        result.update({
-            "stop_tries": stop_tries, "stop_failures": failures,
-            "stop_to_vent_p50_ms": 1000 * statistics.median(latencies) if latencies else float("nan"),
-            "stop_to_vent_p99_ms": 1000 * quantile(latencies, 0.99),
-            "stop_to_vent_max_ms": 1000 * max(latencies) if latencies else float("nan"),
-            "stop_phase_requests": stats2["requests"], "stop_phase_failed_requests": stats2["failed"]})
-        return result
-    finally:
-        for c in clients:
-            await c.aclose()
+                if stop.get("stop_to_vent_s") is not None:
+                    server_side.append(stop["stop_to_vent_s"])
+        stats2 = load.finish()
+    result.update({
+        "stop_tries": stop_tries, "stop_failures": failures,
+        "stop_to_vent_p50_ms": 1000 * statistics.median(latencies) if latencies else float("nan"),
+        "stop_to_vent_p99_ms": 1000 * quantile(latencies, 0.99),
+        "stop_to_vent_max_ms": 1000 * max(latencies) if latencies else float("nan"),
+        "server_stop_to_vent_p50_ms": 1000 * statistics.median(server_side) if server_side else float("nan"),
+        "server_stop_to_vent_p99_ms": 1000 * quantile(server_side, 0.99),
+        "stop_phase_requests": stats2["requests"], "stop_phase_failed_requests": stats2["failed"]})
+    return result
+
+
+class _LoadProcess:
+    """The load generator in a process of its own: it connects, says ready, waits for a session id
+    on stdin, loads the server until its stdin closes, then prints its statistics."""
+
+    def __init__(self, server: ServerProcess, pollers: int, websockets_n: int, interval_s: float) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, __file__, server.base, str(server.port), str(pollers), str(websockets_n),
+             str(interval_s)], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        line = self.proc.stdout.readline()
+        if line.strip() != b"ready":
+            raise RuntimeError(f"load generator failed: {line!r}")
+
+    def go(self, session_id: str) -> None:
+        self.proc.stdin.write(session_id.encode() + b"\n")
+        self.proc.stdin.flush()
+        time.sleep(0.2)
+
+    def finish(self) -> dict:
+        out, _ = self.proc.communicate(timeout=60)
+        return json.loads(out.decode())
+
+
+async def _generate(base: str, port: int, pollers: int, websockets_n: int, interval_s: float) -> dict:
+    limits = httpx.Limits(max_connections=2, max_keepalive_connections=2)
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    clients = [httpx.AsyncClient(base_url=base, headers=headers, timeout=10.0, limits=limits)
+               for _ in range(pollers)]
+    for c in clients:  # connect before the clock starts
+        await c.get("/api/health")
+    sys.stdout.write("ready\n")
+    sys.stdout.flush()
+    loop = asyncio.get_running_loop()
+    sid = (await loop.run_in_executor(None, sys.stdin.readline)).strip()
+    closed = asyncio.Event()
+    eof = loop.run_in_executor(None, sys.stdin.read)
+    eof.add_done_callback(lambda _: closed.set())
+    stats = _new_stats()
+    t0 = time.monotonic()
+    await asyncio.gather(*[_poller(c, None if sid in ("-", "") else sid, closed.is_set, interval_s, stats)
+                           for c in clients],
+                         *[_watcher(port, closed.is_set, stats) for _ in range(websockets_n)])
+    stats["span_s"] = time.monotonic() - t0
+    for c in clients:
+        await c.aclose()
+    return stats
+
+
+if __name__ == "__main__":
+    base, port, n, w, interval = sys.argv[1:6]
+    result = asyncio.run(_generate(base, int(port), int(n), int(w), float(interval)))
+    sys.stdout.write(json.dumps(result))

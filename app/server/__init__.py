@@ -360,6 +360,8 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         last_seq = None
         last_idle = 0.0
         loop = asyncio.get_running_loop()
+        period = 1.0 / LIVE_RATE_HZ
+        next_at = loop.time()
         try:
             while True:
                 rec = mgr.live()
@@ -371,7 +373,10 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
                 elif not running and loop.time() - last_idle >= 1.0 / IDLE_RATE_HZ:
                     last_idle = loop.time()
                     await ws.send_json(_live_message(rec, "idle", cur["status"] if cur else "idle"))
-                await asyncio.sleep(1.0 / LIVE_RATE_HZ)
+                # A fixed schedule (not a pause after each send): the rate holds under load; a
+                # client that fell behind skips to now and gets the newest state, never a backlog.
+                next_at = max(next_at + period, loop.time())
+                await asyncio.sleep(next_at - loop.time())
         except (WebSocketDisconnect, RuntimeError, OSError):
             return
 

@@ -1,0 +1,29 @@
+"""Load gate (loose; the figures come from benchmarks/bench_server.py): 50 clients polling and 5
+websocket clients on loopback through a 200 Hz session of a real ``airgait serve``, then
+emergency stops under the same load.
+
+The issue's figures are p99 lateness < 1 ms, no overrun streak longer than 2 periods and
+stop-to-vent p99 <= 50 ms; this gate, on a shorter session with fewer stops on a shared machine,
+allows twice those (the benchmark reports against the figures themselves)."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("httpx")
+pytest.importorskip("websockets")
+
+from serverproc import ServerProcess, run_load  # noqa: E402
+
+
+def test_loop_keeps_time_and_stops_fast_under_api_load(tmp_path):
+    with ServerProcess(tmp_path / "sessions") as server:
+        r = run_load(server, duration_s=5.0, pollers=50, websockets_n=5, poll_interval_s=0.5, stop_tries=10)
+    assert r["status"] == "completed"
+    assert r["failed_requests"] == 0 and r["stop_phase_failed_requests"] == 0 and r["stop_failures"] == 0
+    assert r["requests"] >= 50 * 5  # every client kept polling (>= 1 request a second each)
+    assert r["ws_rate_min_hz"] >= 25.0 and r["ws_older_messages"] == 0
+    assert r["periods"] == 1001
+    assert r["lateness_p99_ms"] < 2.0
+    assert r["longest_overrun_streak"] <= 2
+    assert r["stop_to_vent_p99_ms"] <= 100.0
