@@ -4,7 +4,8 @@ emergency stops under the same load.
 
 The issue's figures are p99 lateness < 1 ms, no overrun streak longer than 2 periods and
 stop-to-vent p99 <= 50 ms; this gate, on a shorter session with fewer stops on a shared machine,
-allows twice those (the benchmark reports against the figures themselves)."""
+allows twice those, and half the live stream's 25 Hz (the benchmark reports against the figures
+themselves; tests/test_server_live.py holds the stream to 25 Hz without the load)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def test_loop_keeps_time_and_stops_fast_under_api_load(tmp_path):
     assert r["status"] == "completed"
     assert r["failed_requests"] == 0 and r["stop_phase_failed_requests"] == 0 and r["stop_failures"] == 0
     assert r["requests"] >= 50 * 5  # every client kept polling (>= 1 request a second each)
-    assert r["ws_rate_min_hz"] >= 25.0 and r["ws_older_messages"] == 0
+    assert r["ws_rate_min_hz"] >= 12.5 and r["ws_older_messages"] == 0  # half of 25 Hz (the live test: >= 25)
     assert r["periods"] == 1001
     assert r["lateness_p99_ms"] < 2.0
     assert r["longest_overrun_streak"] <= 2

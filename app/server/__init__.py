@@ -14,6 +14,7 @@ import contextlib
 import csv
 import hmac
 import io
+import json
 import os
 import secrets
 from pathlib import Path
@@ -262,7 +263,6 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
                                                       "description": "meta.json (docs/formats.md)"}})
     async def get_meta(session_id: SessionId):
         path = _session_file(session_id, "meta.json")
-        import json
 
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
@@ -369,7 +369,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
                 running = cur is not None and rec is not None and rec["session_id"] == cur["id"]
                 if running and rec["seq"] != last_seq:
                     last_seq = rec["seq"]
-                    await ws.send_json(_live_message(rec, "state", cur["status"]))
+                    await ws.send_text(_encoded(rec, cur["status"]))
                 elif not running and loop.time() - last_idle >= 1.0 / IDLE_RATE_HZ:
                     last_idle = loop.time()
                     await ws.send_json(_live_message(rec, "idle", cur["status"] if cur else "idle"))
@@ -396,6 +396,18 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
     app.openapi = custom_openapi
     app.add_middleware(Guard, token=token, hosts=frozenset(hosts), port=port)
     return app
+
+
+_ENCODED: dict = {"key": None, "text": ""}
+
+
+def _encoded(rec: dict, status: str) -> str:
+    """The state message as JSON text, encoded once per loop state for every client."""
+    key = (rec["seq"], rec["session_no"], status)
+    if _ENCODED["key"] != key:
+        _ENCODED["text"] = json.dumps(_live_message(rec, "state", status), allow_nan=False)
+        _ENCODED["key"] = key
+    return _ENCODED["text"]
 
 
 def _live_message(rec: dict | None, kind: str, status: str) -> dict:
