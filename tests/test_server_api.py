@@ -422,3 +422,31 @@ def test_openapi_documents_live_message_and_errors(client):
     assert "LiveMessage" in schema["components"]["schemas"]
     post = schema["paths"]["/api/sessions"]["post"]["responses"]
     assert {"201", "401", "409", "422"} <= set(post)
+
+
+# ---------------------------------------------------------------------------- commands
+def test_readme_run_command_serves_the_simulator():
+    import re
+    import shlex
+
+    from app.cli import build_parser
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"<!-- run-command -->\s*```\s*(.*?)```\s*<!-- /run-command -->", readme, re.S)
+    assert block, "README.md has no run-command block"
+    command = block.group(1).strip()
+    assert "pip install" in command and "airgait serve" in command
+    serve = shlex.split(command.split("&&")[-1])
+    assert serve[0].endswith("airgait")
+    args = build_parser().parse_args(serve[1:])
+    assert args.command == "serve" and args.device == "simulator" and args.host == "127.0.0.1"
+
+
+def test_serve_refuses_a_remote_host_without_the_flag(capsys):
+    from app.cli import main
+
+    assert main(["serve", "--host", "0.0.0.0"]) == 2
+    err = capsys.readouterr().err
+    assert "--allow-remote" in err and len(err.strip().splitlines()) == 1
+    assert main(["serve", "--device", "hardware"]) == 2
+    assert main(["reindex", "--sessions-dir", "/nonexistent/airgait"]) == 2

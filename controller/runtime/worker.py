@@ -97,14 +97,42 @@ class LiveState:
 
 
 def _try_realtime(priority: int = 20) -> dict:
-    """Ask for SCHED_FIFO; say whether it worked (meta.json keeps the answer)."""
+    """Ask for SCHED_FIFO for the calling thread (the loop's) only; say whether it worked.
+
+    Called from the loop thread once its session's log writer thread exists, so the writer (and
+    anything else in the process) stays at normal priority and never competes with the loop at
+    real-time priority. Memory is locked (mlockall) so a page fault cannot stall a period."""
+    out: dict = {"policy": "SCHED_OTHER", "realtime": False, "error": None, "memory_locked": _MEMORY_LOCKED[0]}
     if not hasattr(os, "sched_setscheduler"):
-        return {"policy": "default", "realtime": False, "error": "no sched_setscheduler on this system"}
+        out["error"] = "no sched_setscheduler on this system"
+        return out
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return {"policy": "SCHED_FIFO", "priority": priority, "realtime": True, "error": None}
+        out.update(policy="SCHED_FIFO", priority=priority, realtime=True)
     except (OSError, PermissionError) as error:
-        return {"policy": "SCHED_OTHER", "realtime": False, "error": f"SCHED_FIFO refused: {error.strerror or error}"}
+        out["error"] = f"SCHED_FIFO refused: {error.strerror or error}"
+    return out
+
+
+_MEMORY_LOCKED = [False]
+
+
+def _lock_memory() -> None:
+    """mlockall(MCL_CURRENT | MCL_FUTURE), once at the worker's start (it takes a while)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        _MEMORY_LOCKED[0] = libc.mlockall(1 | 2) == 0
+    except (OSError, AttributeError):
+        pass
+
+
+def _normal_priority() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
 
 
 class _StopWatch:
@@ -217,7 +245,7 @@ def lateness_stats(lateness_s, period_s: float) -> dict:
             "longest_overrun_streak": longest}
 
 
-def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, realtime: dict) -> None:
+def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     from controller.model.params import params_from_dict
     from controller.runtime.logs import write_meta
     from controller.runtime.session import SessionConfig, SessionError
@@ -248,7 +276,11 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, realtime:
     i_p = [_IDX[n] for n in names]
     i_late, i_periods, i_status = _IDX["lateness_s"], _IDX["periods"], _IDX["status_code"]
 
+    realtime: dict = {}
+
     def observer(s) -> None:
+        if not seen:
+            realtime.update(_try_realtime())  # the loop thread only (see _try_realtime)
         off = perf() - s.time_s
         seen.append(off)
         if off < best[0]:
@@ -271,7 +303,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, realtime:
             set_("vented_monotonic_s", time.monotonic())
             live.commit()
 
-    conn.send(("started", session_no, {"realtime": realtime}))
+    conn.send(("started", session_no, {}))
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -288,6 +320,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, realtime:
         conn.send(("failed", session_no, f"{type(error).__name__}: {error} ({traceback.format_exc(limit=3)!r})"))
         return
     finally:
+        _normal_priority()
         gc.enable()
         gc.unfreeze()
     floor = min(seen) if len(seen) else 0.0
@@ -317,9 +350,10 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, realtime:
 
 def worker_main(conn, live_raw, flags, parent_pid: int) -> None:
     """The loop process's main: one session at a time, until the pipe closes or the server dies."""
-    realtime = _try_realtime()
     # The heavy imports once, before any session (and before the heap is frozen for the GC).
     import controller.runtime.session  # noqa: F401
+
+    _lock_memory()
 
     live = LiveState(live_raw)
     while True:
@@ -334,7 +368,7 @@ def worker_main(conn, live_raw, flags, parent_pid: int) -> None:
         if message[0] == "quit":
             break
         if message[0] == "start":
-            _run_one(message[1], conn, live, flags, parent_pid, realtime)
+            _run_one(message[1], conn, live, flags, parent_pid)
             if os.getppid() != parent_pid:
                 break
 
