@@ -43,7 +43,7 @@ def main() -> int:
           f"{r['ws_older_messages']} older-than-previous messages")
     print(f"loop lateness: p50 {r['lateness_p50_ms']:.3f} ms, p99 {r['lateness_p99_ms']:.3f} ms, "
           f"max {r['lateness_max_ms']:.3f} ms, overruns {r['overruns']}, longest streak {r['longest_overrun_streak']} "
-          f"(target p99 < 1 ms, goal < 0.5 ms, streak <= 2)")
+          f"(target p99 < 1 ms, goal < 0.5 ms, streak <= 2); host steal during the session {r['host_steal_s']} s")
     print(f"emergency stop to vent over {r['stop_tries']} tries: p50 {r['stop_to_vent_p50_ms']:.1f} ms, "
           f"p99 {r['stop_to_vent_p99_ms']:.1f} ms, max {r['stop_to_vent_max_ms']:.1f} ms "
           f"({r['stop_failures']} failed; target p99 <= 50 ms)")

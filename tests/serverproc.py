@@ -221,7 +221,7 @@ def run_load(server: ServerProcess, duration_s: float = 20.0, pollers: int = 50,
             "lateness_p99_ms": 1000 * lateness.get("p99_s", float("nan")),
             "lateness_max_ms": 1000 * lateness.get("max_s", float("nan")),
             "overruns": lateness.get("overruns"), "longest_overrun_streak": lateness.get("longest_overrun_streak"),
-            "periods": lateness.get("periods"), "pacer": meta.get("pacer"), "realtime": meta.get("realtime"),
+            "host_steal_s": lateness.get("host_steal_s"), "periods": lateness.get("periods"), "pacer": meta.get("pacer"), "realtime": meta.get("realtime"),
         }
         # Emergency stops under the same polling load.
         latencies, server_side, failures = [], [], 0
@@ -235,7 +235,10 @@ def run_load(server: ServerProcess, duration_s: float = 20.0, pollers: int = 50,
                 continue
             sid = r.json()["id"]
             deadline = time.monotonic() + 20
-            while main.get(f"/api/sessions/{sid}").json().get("live") is None and time.monotonic() < deadline:
+            while time.monotonic() < deadline:  # the loop itself runs (not still preparing)
+                live = main.get(f"/api/sessions/{sid}").json().get("live")
+                if live and live["periods"] >= 10:
+                    break
                 time.sleep(0.02)
             time.sleep(0.05)
             t_send = time.monotonic()

@@ -71,7 +71,7 @@ def test_live_session_stream_stop_and_log(tmp_path):
         assert status == 200
         (tmp_path / "log.csv").write_bytes(body)
         log = read_log(tmp_path / "log.csv")
-        assert len(log) >= 2.0 * 200 and log.time_s[-1] >= times[-1] - 0.01
+        assert log.time_s[-1] >= times[-1] - 0.01 and len(log) >= int(times[-1] * 200)
         for evil in ("/api/sessions/../../etc/passwd", "/api/sessions/..%2F..%2Fetc%2Fpasswd/log.csv",
                      "/api/sessions/%2e%2e/meta.json", "/api/sessions/x%00/log.csv", "/api/patients/..%252F..",
                      f"/api/sessions/{sid}/../../index.sqlite", "/api/sessions//etc/passwd/log.csv"):

@@ -118,14 +118,26 @@ _MEMORY_LOCKED = [False]
 
 
 def _lock_memory() -> None:
-    """mlockall(MCL_CURRENT | MCL_FUTURE), once at the worker's start (it takes a while)."""
+    """mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT), once at the worker's start: nothing it
+    touches is paged out; new pages are locked as they are first touched (not populated ahead,
+    which would slow every allocation)."""
     try:
         import ctypes
 
         libc = ctypes.CDLL(None, use_errno=True)
-        _MEMORY_LOCKED[0] = libc.mlockall(1 | 2) == 0
+        _MEMORY_LOCKED[0] = libc.mlockall(1 | 2 | 4) == 0
     except (OSError, AttributeError):
         pass
+
+
+def _steal_s() -> float | None:
+    """CPU time the host took from this virtual machine (/proc/stat "steal", all CPUs), if known."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _normal_priority() -> None:
@@ -304,6 +316,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
             live.commit()
 
     conn.send(("started", session_no, {}))
+    steal0 = _steal_s()
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -327,6 +340,10 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     timing = lateness_stats([v - floor for v in seen], period)
     timing["measured"] = ("observer time minus the period's nominal time, above the least such offset "
                           "(includes the loop's compute-time jitter: an upper bound on wake-up lateness)")
+    steal1 = _steal_s()
+    if steal0 is not None and steal1 is not None:
+        # A stall here that the loop could not prevent: the host ran something else on our CPUs.
+        timing["host_steal_s"] = steal1 - steal0
     ended, reason = result.loop.ended, result.loop.reason
     if stop.cause == "server_gone":
         ended, reason = "interrupted", "the server went away (killed or crashed); the loop vented and exited"
