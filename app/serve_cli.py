@@ -44,7 +44,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     token = os.environ.get("AIRGAIT_TOKEN") or secrets.token_urlsafe(32)
     try:
         app = create_app(args.sessions_dir, token=token, params_file=args.params, device=args.device, host=args.host,
-                         port=args.port, eager_loop=True, secure_cookie=tls)
+                         port=args.port, allowed_hosts=tuple(args.allow_host or ()), eager_loop=True,
+                         secure_cookie=tls)
     except ParameterError as error:
         raise CliError(str(error)) from None
     scheme = "https" if tls else "http"
@@ -90,6 +91,8 @@ def register(sub, with_params) -> None:
     p.add_argument("--sessions-dir", default="sessions", metavar="DIR")
     p.add_argument("--device", default="simulator", choices=("simulator", "hardware"))
     p.add_argument("--allow-remote", action="store_true", help="allow a --host that is not loopback")
+    p.add_argument("--allow-host", action="append", metavar="NAME",
+                   help="a host name clients use for this server (Host/Origin check); repeatable")
     p.add_argument("--ssl-certfile", metavar="FILE", help="TLS certificate (uvicorn)")
     p.add_argument("--ssl-keyfile", metavar="FILE", help="TLS key (uvicorn)")
     p.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"))

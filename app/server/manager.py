@@ -108,12 +108,14 @@ class SessionManager:
         requested, vented = cur.get("stop_requested_monotonic_s"), cur.get("vented_monotonic_s")
         folder = self.store.session_dir(cur["id"])
         meta = read_meta(folder)
-        if meta is not None and (self._closing or (requested and vented)):
+        if meta is not None and (self._closing or (requested and vented) or meta.get("ended") == "running"):
             from controller.runtime.logs import write_meta
 
             if requested and vented:
                 meta["stop"] = dict(meta.get("stop") or {}, requested_monotonic_s=requested,
                                     stop_to_vent_s=vented - requested)
+            if meta.get("ended") == "running":  # the loop process died before it could say
+                meta["ended"] = status
             if meta.get("ended") == status:
                 meta["reason"] = reason
             write_meta(folder / "meta.json", meta)
