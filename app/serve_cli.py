@@ -48,9 +48,20 @@ def cmd_serve(args: argparse.Namespace) -> int:
                          secure_cookie=tls)
     except ParameterError as error:
         raise CliError(str(error)) from None
+    # The server (and the loop process it spawns, which inherits it) ahead of the machine's ordinary
+    # work, so an emergency stop is not queued behind other programs; the loop thread itself asks
+    # for SCHED_FIFO. Best effort: without the privilege it stays as it is.
+    priority = ""
+    if args.nice:
+        try:
+            os.nice(-args.nice)
+            priority = f"; priority raised (nice -{args.nice})"
+        except OSError:
+            priority = "; could not raise its priority (no privilege)"
     scheme = "https" if tls else "http"
     shown = args.host if ":" not in args.host else f"[{args.host}]"
-    print(f"airgait serve: sessions in {os.path.abspath(args.sessions_dir)}; device {args.device}", flush=True)
+    print(f"airgait serve: sessions in {os.path.abspath(args.sessions_dir)}; device {args.device}{priority}",
+          flush=True)
     print(f"open {scheme}://{shown}:{args.port}/?token={token}", flush=True)
     config = uvicorn.Config(app, host=args.host, port=args.port, log_level=args.log_level,
                             ssl_certfile=args.ssl_certfile, ssl_keyfile=args.ssl_keyfile, lifespan="on",
@@ -95,6 +106,8 @@ def register(sub, with_params) -> None:
                    help="a host name clients use for this server (Host/Origin check); repeatable")
     p.add_argument("--ssl-certfile", metavar="FILE", help="TLS certificate (uvicorn)")
     p.add_argument("--ssl-keyfile", metavar="FILE", help="TLS key (uvicorn)")
+    p.add_argument("--nice", type=int, default=5, choices=range(0, 20), metavar="N",
+                   help="raise the server's priority by N (default 5; 0: leave it)")
     p.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"))
     p.set_defaults(func=cmd_serve)
 
