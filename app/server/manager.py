@@ -7,13 +7,12 @@ import math
 import secrets
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 from controller.model.facts import DEFAULT_FREQUENCY_HZ, JOINT_NAMES
 from controller.model.params import OrthosisParams, ParameterError
 
-from .models import PatientSettings, SessionRequest, TrajectoryRequest
+from .models import PatientSettings, SessionRequest
 from .store import Store, StoreError, json_safe, now_iso, read_meta, write_server_file
 
 
@@ -358,5 +357,3 @@ def stop_to_vent_s(meta: dict | None) -> float | None:
         return None
     return b - a
 
-
-__all__ = ["ApiError", "SessionManager", "TrajectoryRequest", "Path"]
