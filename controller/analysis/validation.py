@@ -93,7 +93,7 @@ def _run_one(args: tuple) -> dict:
     }
     if "time_to_reach_s" in result.extra_metrics:
         row["time_to_reach_s"] = result.extra_metrics["time_to_reach_s"]["mean"]
-    arrays = result.arrays
+    arrays = read_log(result.folder).columns
     row["amplitude_ratio_hip"] = float(np.ptp(arrays["hip_rad"]) / max(np.ptp(arrays["hip_ref_rad"]), 1e-12))
     row["amplitude_ratio_knee"] = float(np.ptp(arrays["knee_rad"]) / max(np.ptp(arrays["knee_ref_rad"]), 1e-12))
     return row

@@ -1,22 +1,33 @@
-"""The simulated orthosis behind the device interface (controller/interface/device.py)."""
+"""The simulated orthosis behind the device contract (controller/interface/device.py).
+
+Built as a batch device (``realtime=False``: the loop runs it as fast as the computer allows) or
+as a real-time one (``realtime=True``: the loop paces itself to the wall clock and the simulator
+stands in for the rig). Its clock is the session's: ``advance_to(t)`` integrates the plant to t.
+
+It starts wherever it is told (``initial_state``: angles and velocities, regulators settled at
+``initial_pressure_mpa``); by default hanging at rest with the regulators vented, as a real leg
+starts. A session on the command line starts it at its reference's first state instead
+(controller/runtime/session.py, ``reference_start``).
+"""
 
 from __future__ import annotations
 
-import math
 from typing import Iterable, Sequence
 
-from controller.interface.device import Measurement
-from controller.interface.device import Device, DeviceError
+from controller.interface.device import Device, DeviceError, Measurement
 from controller.model.facts import HANGING_POSTURE_RAD
 from controller.model.params import OrthosisParams
 from controller.sim.effects import Effect
 from controller.sim.plant import Plant, PlantModel
+
+REST_STATE: tuple[float, float, float, float] = (*HANGING_POSTURE_RAD, 0.0, 0.0)
 
 
 class SimulatedDevice(Device):
     """The plant of controller/sim/plant.py behind the device interface."""
 
     kind = "simulator"
+    clock = "session"
 
     def __init__(
         self,
@@ -26,13 +37,17 @@ class SimulatedDevice(Device):
         seed: int = 0,
         initial_state: Sequence[float] | None = None,
         initial_pressure_mpa: Sequence[float] | None = None,
+        realtime: bool = False,
     ) -> None:
         self.params = params
         self.effects = tuple(effects)
         self.seed = int(seed)
+        self.realtime = bool(realtime)
         self.model = PlantModel.build(params, self.effects)
         self.plant = Plant(self.model, control_period_s, seed=self.seed)
-        self.initial_state = tuple(initial_state) if initial_state is not None else (*HANGING_POSTURE_RAD, 0.0, 0.0)
+        self.initial_state = tuple(initial_state) if initial_state is not None else REST_STATE
+        if len(self.initial_state) != 4:
+            raise ValueError(f"initial_state holds hip, knee angles and velocities (4 values), got {self.initial_state}")
         self.initial_pressure_mpa = tuple(initial_pressure_mpa) if initial_pressure_mpa is not None else None
         self._open = False
 
@@ -69,8 +84,11 @@ class SimulatedDevice(Device):
     def describe(self) -> dict:
         return {
             "kind": self.kind,
+            "realtime": self.realtime,
+            "clock": self.clock,
             "seed": self.seed,
             "effects": [e.spec() for e in self.effects],
             "plant_rate_hz": 1.0 / self.plant.dt_s,
             "integrator": self.model.integrator,
+            "initial_state": list(self.initial_state),
         }

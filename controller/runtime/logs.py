@@ -2,9 +2,14 @@
 
 The writer appends one row per control period. In a paced (real-time) session rows go through
 a queue to a writer thread, so the control loop never waits on the disk; the thread flushes to
-the operating system every quarter second (a crash loses at most that) and syncs to disk every
-few seconds and at the end. In a batch run the writer is inline and flushes every few hundred
-rows. ``meta.json`` is written when the session starts (``ended: "running"``) and replaced
+the operating system at least every 50 ms (a crash of the process loses at most that) and syncs
+to disk every few seconds and at the end. In a batch run the writer is inline and flushes every
+few hundred rows. Memory stays bounded either way: rows leave as they are written.
+
+A session log ends with a ``phase`` column (``approach``, ``run``, ``retreat``: an optional
+column of the format); :func:`read_log` returns it as ``SessionLog.phase`` when present.
+
+``meta.json`` is written when the session starts (``ended: "running"``) and replaced
 atomically when it ends; a log whose meta still says running was interrupted.
 
 The reader accepts any log in the layout, written by anyone: columns in any order, optional
@@ -41,6 +46,9 @@ TORQUE_COLUMNS: tuple[str, ...] = ("tau_ref_hip_nm", "tau_ref_knee_nm")
 SATURATION_COLUMN = "saturation_mask"  # bit i: muscle i could not deliver its force
 LOG_COLUMNS: tuple[str, ...] = REQUIRED_COLUMNS + MEASURED_PRESSURE_COLUMNS + TORQUE_COLUMNS + (SATURATION_COLUMN,)
 ROW_FORMAT = ",".join(["%.6f"] + ["%.9g"] * (len(LOG_COLUMNS) - 2) + ["%d"]) + "\n"
+PHASE_COLUMN = "phase"  # approach | run | retreat (text)
+PHASE_ROW_FORMAT = ROW_FORMAT[:-1] + ",%s\n"
+FLUSH_INTERVAL_S = 0.05  # the threaded writer's longest wait before it hands rows to the OS
 
 
 class LogError(ValueError):
@@ -48,14 +56,20 @@ class LogError(ValueError):
 
 
 class LogWriter:
-    """Append rows of ``LOG_COLUMNS`` to a CSV file, inline or from a writer thread."""
+    """Append rows of ``LOG_COLUMNS`` (then the phase, with ``phase=True``) to a CSV file,
+    inline or from a writer thread."""
 
-    def __init__(self, path: str | Path, threaded: bool = False, flush_interval_s: float = 0.25,
-                 sync_interval_s: float = 2.0, rows_per_flush: int = 400) -> None:
+    def __init__(self, path: str | Path, threaded: bool = False, flush_interval_s: float = FLUSH_INTERVAL_S,
+                 sync_interval_s: float = 2.0, rows_per_flush: int = 400, phase: bool = False) -> None:
+        if not 0 < flush_interval_s <= FLUSH_INTERVAL_S:
+            raise ValueError(f"flush_interval_s must be within (0, {FLUSH_INTERVAL_S}] s, got {flush_interval_s}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "w", encoding="utf-8", newline="")
-        self._file.write(",".join(LOG_COLUMNS) + "\n")
+        self.phase = bool(phase)
+        self.columns = LOG_COLUMNS + ((PHASE_COLUMN,) if phase else ())
+        self._format = PHASE_ROW_FORMAT if phase else ROW_FORMAT
+        self._file.write(",".join(self.columns) + "\n")
         self._file.flush()
         self.rows_written = 0
         self._threaded = threaded
@@ -75,7 +89,7 @@ class LogWriter:
         if self._threaded:
             self._queue.put(row)
         else:
-            self._buffer.append(ROW_FORMAT % tuple(row))
+            self._buffer.append(self._format % tuple(row))
             if len(self._buffer) >= self._rows_per_flush:
                 self._write_buffer()
 
@@ -88,6 +102,7 @@ class LogWriter:
     def _run(self) -> None:
         last_sync = time.monotonic()
         done = False
+        fmt = self._format
         try:
             while not done:
                 lines: list[str] = []
@@ -97,7 +112,7 @@ class LogWriter:
                         if item is None:
                             done = True
                             break
-                        lines.append(ROW_FORMAT % tuple(item))
+                        lines.append(fmt % tuple(item))
                         item = self._queue.get_nowait()
                 except queue.Empty:
                     pass
@@ -152,6 +167,7 @@ class SessionLog:
     path: Path
     columns: dict[str, np.ndarray]
     meta: dict | None = None
+    phase: np.ndarray | None = None  # per row: approach | run | retreat (when the log says)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -212,6 +228,8 @@ def read_log(path: str | Path) -> SessionLog:
         known = [c for c in LOG_COLUMNS if c in header]
         index = {c: header.index(c) for c in known}
         data: dict[str, list[float]] = {c: [] for c in known}
+        phase_i = header.index(PHASE_COLUMN) if PHASE_COLUMN in header else None
+        phases: list[str] = []
         rows = ((n, r) for n, r in enumerate(reader, start=2) if r and any(cell.strip() for cell in r))
         pending = next(rows, None)
         while pending is not None:
@@ -239,6 +257,8 @@ def read_log(path: str | Path) -> SessionLog:
             else:
                 for c, value in zip(index, values):
                     data[c].append(value)
+                if phase_i is not None:
+                    phases.append(row[phase_i].strip())
     columns = {c: np.asarray(v, dtype=float) for c, v in data.items()}
     if len(columns["time_s"]) == 0:
         raise LogError(f"session log {path} has a header but no rows")
@@ -252,4 +272,5 @@ def read_log(path: str | Path) -> SessionLog:
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as error:
             raise LogError(f"session meta {meta_path} is not valid JSON: {error}") from None
-    return SessionLog(path=path, columns=columns, meta=meta)
+    phase = np.asarray(phases, dtype=str) if phase_i is not None else None
+    return SessionLog(path=path, columns=columns, meta=meta, phase=phase)

@@ -1,34 +1,51 @@
 """The control loop: reference, device, controller and safety layer, once per control period.
 
-Per period k (t = k / rate_hz):
+Per period k (session time t = k / rate_hz):
 
-    pace to t  ->  device.advance_to(t)  ->  meas = device.read()  ->  ref = trajectory(t)
-    ->  out = controller.step(ref, meas)  ->  verdict = safety.filter(...)  ->  device.command(...)
-    ->  log row  ->  observer(sample)
+    stop?  ->  soft stop? (begin the retreat)  ->  pace to t  ->  device.advance_to(t)
+    ->  meas = device.read()  ->  supervision (stale, out of range, stuck, tracking error)
+    ->  ref = reference(t)  ->  out = controller.step(ref, meas)  ->  verdict = safety.filter(...)
+    ->  device.command(...)  ->  log row  ->  observer(sample)
 
-Pacing: :class:`RealTimePacer` sleeps to each deadline (the last stretch busy-waits) and keeps
-jitter statistics, like opensourceleg's SoftRealtimeLoop; :class:`FastPacer` does not wait, for
-batch runs on the simulator. The loop stops on a ``threading.Event`` or ``multiprocessing.Event``
-(never a signal handler: the web server owns the main thread), on the end of the session, on a
-safety stop, or on an exception in the controller or device; every way out vents the device and
-says how it ended. It never waits on the web, the 3D view or the disk: the log writer is
-threaded in paced runs, and the observer callback must not block (put into a queue or overwrite a
+Phases (controller/runtime/phases.py): an optional **approach** to the trajectory's first state,
+the **run** (the trajectory, ``duration_s`` long), and an optional **retreat** to rest after the
+run's end or on a soft stop; every sample says its phase.
+
+Pacing follows from the device: a real-time device (``device.realtime``) gets a
+:class:`RealTimePacer` (sleeps to each deadline on the monotonic clock, busy-waits the last half
+millisecond, keeps lateness statistics: p50, p99, max, overruns, longest overrun streak); a
+batch device a :class:`FastPacer` (no waiting). In paced runs the garbage collector is kept off
+the hot path: everything alive is frozen (``gc.freeze``) and automatic collection disabled
+while the loop runs; it collects between phases and after the run.
+
+Ways out, each venting the device and saying how it ended (:class:`LoopResult`): the end
+(``completed``); ``stop`` (emergency: vent at once, ``stopped``); ``soft_stop`` (retreat to rest
+within 2 s, then vent, ``stopped``); the safety layer, a device fault, a supervision limit or an
+exception in the controller or device (``aborted``, with the reason and the fault's kind);
+KeyboardInterrupt (``interrupted``). Stops are anything with ``is_set()`` (threading or
+multiprocessing events; never a signal handler: the web server owns the main thread).
+
+The loop never waits on the web, the 3D view or the disk: the log writer is threaded for
+real-time devices, and the observer callback must not block (put into a queue or overwrite a
 latest-value slot).
 """
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Protocol
 
 from controller.control.controllers import ControlOutput, Controller
-from controller.interface.device import Measurement
-from controller.interface.device import Device
-from controller.runtime.logs import LogWriter
 from controller.control.safety import VENTED, SafetyLayer
 from controller.control.trajectories import RefSample, Trajectory
+from controller.interface.device import (
+    Device, DeviceFault, Measurement, StaleMeasurement, StuckSensor, check_measurement,
+)
+from controller.runtime.logs import LogWriter
+from controller.runtime.phases import MAX_RETREAT_S, SessionReference
 
 
 class StopSignal(Protocol):
@@ -38,31 +55,76 @@ class StopSignal(Protocol):
 class LoopSample(NamedTuple):
     """What one period produced: for the log, the live view and the metrics."""
 
-    time_s: float
+    time_s: float  # session time (the approach included)
     ref: RefSample
-    meas: Measurement
+    meas: Measurement  # stamped on the session's clock
     output: ControlOutput
     pressure_mpa: tuple[float, ...]  # what was sent after the safety layer
     saturation_mask: int  # bit i: muscle i could not deliver its force (output.saturation_mask)
+    phase: str = "run"  # approach | run | retreat
+    lateness_s: float = 0.0  # how late this period started (0 for a batch run)
+
+
+# ------------------------------------------------------------------ pacing
+LATENESS_BIN_S = 1e-5  # histogram resolution of the lateness statistics (10 us)
+LATENESS_BINS = 20000  # up to 0.2 s; later periods fall in the last bin (max is exact)
 
 
 @dataclass
 class PacerStats:
+    """Lateness of the periods' starts, in bounded memory (a 10 us histogram)."""
+
+    period_s: float = 0.0
     periods: int = 0
-    late_periods: int = 0  # started more than one period after their deadline
+    late_periods: int = 0  # overruns: started more than one period after their deadline
     max_lateness_s: float = 0.0
     lateness_sum_s: float = 0.0
+    streak: int = 0
+    longest_overrun_streak: int = 0
+    histogram: list = field(default_factory=lambda: [0] * LATENESS_BINS)
+
+    def add(self, lateness_s: float) -> None:
+        self.periods += 1
+        self.lateness_sum_s += lateness_s
+        if lateness_s > self.max_lateness_s:
+            self.max_lateness_s = lateness_s
+        i = int(lateness_s / LATENESS_BIN_S) if lateness_s > 0 else 0
+        self.histogram[i if i < LATENESS_BINS else LATENESS_BINS - 1] += 1
+        if lateness_s > self.period_s:
+            self.late_periods += 1
+            self.streak += 1
+            if self.streak > self.longest_overrun_streak:
+                self.longest_overrun_streak = self.streak
+        else:
+            self.streak = 0
 
     @property
     def mean_lateness_s(self) -> float:
         return self.lateness_sum_s / self.periods if self.periods else 0.0
 
+    def quantile_s(self, q: float) -> float:
+        """The q-quantile of the lateness, to the histogram's 10 us (the bin's upper edge)."""
+        if not self.periods:
+            return 0.0
+        rank = q * self.periods
+        seen = 0
+        for i, count in enumerate(self.histogram):
+            seen += count
+            if seen >= rank and count:
+                return min((i + 1) * LATENESS_BIN_S, self.max_lateness_s)
+        return self.max_lateness_s
+
     def as_dict(self) -> dict:
         return {
             "periods": self.periods,
             "late_periods": self.late_periods,
+            "overruns": self.late_periods,
+            "longest_overrun_streak": self.longest_overrun_streak,
             "max_lateness_s": self.max_lateness_s,
             "mean_lateness_s": self.mean_lateness_s,
+            "p50_lateness_s": self.quantile_s(0.5),
+            "p99_lateness_s": self.quantile_s(0.99),
+            "resolution_s": LATENESS_BIN_S,
         }
 
 
@@ -77,8 +139,9 @@ class FastPacer:
     def start(self) -> None:
         pass
 
-    def wait_until(self, time_s: float) -> None:
+    def wait_until(self, time_s: float) -> float:
         self.stats.periods += 1
+        return 0.0
 
 
 class RealTimePacer:
@@ -92,13 +155,13 @@ class RealTimePacer:
         self.spin_s = spin_s
         self._clock = clock
         self._sleep = sleep
-        self.stats = PacerStats()
+        self.stats = PacerStats(period_s=period_s)
         self._t0 = 0.0
 
     def start(self) -> None:
         self._t0 = self._clock()
 
-    def wait_until(self, time_s: float) -> None:
+    def wait_until(self, time_s: float) -> float:
         deadline = self._t0 + time_s
         remaining = deadline - self._clock()
         if remaining > self.spin_s:
@@ -106,31 +169,101 @@ class RealTimePacer:
         while self._clock() < deadline:
             pass
         lateness = self._clock() - deadline
-        st = self.stats
-        st.periods += 1
-        st.lateness_sum_s += lateness
-        if lateness > st.max_lateness_s:
-            st.max_lateness_s = lateness
-        if lateness > self.period_s:
-            st.late_periods += 1
+        self.stats.add(lateness)
+        return lateness
 
 
+def pacer_for(device: Device, rate_hz: float) -> FastPacer | RealTimePacer:
+    """The pacing a device needs: the wall clock for a real-time device, none for a batch one."""
+    return RealTimePacer(1.0 / rate_hz) if getattr(device, "realtime", False) else FastPacer()
+
+
+# ------------------------------------------------------------------ supervision
+@dataclass
+class Supervision:
+    """Limits beyond the safety layer's; each ends the session ``aborted`` after a vent.
+
+    * ``max_measurement_age_s``: a measurement older than this is a StaleMeasurement fault;
+    * ``tracking_error_rad`` for longer than ``tracking_error_s``: the leg is not following
+      (a joint's |measured - reference| above the limit on every sample of that long);
+    * ``stuck_s``: a joint reading exactly the same value for this long while its reference
+      moved by more than ``stuck_motion_rad`` is a StuckSensor fault (None: off).
+    """
+
+    max_measurement_age_s: float | None = 0.05
+    tracking_error_rad: float | None = 0.5
+    tracking_error_s: float = 0.5
+    stuck_s: float | None = 0.5
+    stuck_motion_rad: float = 0.05
+
+
+class _Supervisor:
+    def __init__(self, limits: Supervision, device: Device) -> None:
+        self.limits = limits
+        self.range = device.sensor_range_rad
+        self.session_clock = getattr(device, "clock", "session") == "session"
+        self._over_since: list[float | None] = [None, None]
+        self._stuck: list[tuple[float, float, float] | None] = [None, None]  # (value, since, ref then)
+
+    def measurement(self, t: float, meas: Measurement) -> Measurement:
+        """Check a raw measurement; return it stamped on the session clock."""
+        if self.session_clock:
+            age = t - meas.time_s
+            if age > meas.age_s + 1e-9:
+                meas = meas._replace(age_s=age)
+            check_measurement(meas, self.limits.max_measurement_age_s, self.range)
+            return meas
+        check_measurement(meas, self.limits.max_measurement_age_s, self.range)
+        return meas._replace(time_s=t - meas.age_s)
+
+    def tracking(self, t: float, ref: RefSample, meas: Measurement) -> str | None:
+        lim = self.limits
+        for j, (r, m) in enumerate(((ref.hip_rad, meas.hip_rad), (ref.knee_rad, meas.knee_rad))):
+            if lim.stuck_s is not None:
+                st = self._stuck[j]
+                if st is None or st[0] != m:
+                    self._stuck[j] = (m, t, r)
+                elif t - st[1] >= lim.stuck_s and abs(r - st[2]) > lim.stuck_motion_rad:
+                    name = ("hip", "knee")[j]
+                    raise StuckSensor(f"{name} sensor has read {m:.4f} rad for {t - st[1]:.2f} s while its "
+                                      f"reference moved {abs(r - st[2]):.3f} rad")
+            if lim.tracking_error_rad is None:
+                continue
+            err = abs(m - r)
+            if err <= lim.tracking_error_rad:
+                self._over_since[j] = None
+                continue
+            since = self._over_since[j]
+            if since is None:
+                self._over_since[j] = since = t
+            if t - since >= lim.tracking_error_s:
+                name = ("hip", "knee")[j]
+                return (f"tracking error: {name} {err:.3f} rad from its reference, above the limit "
+                        f"{lim.tracking_error_rad} rad for {t - since:.3f} s (limit {lim.tracking_error_s} s) "
+                        f"at t = {t:.3f} s")
+        return None
+
+
+# ------------------------------------------------------------------ the loop
 @dataclass
 class LoopResult:
     ended: str  # completed | stopped | aborted | interrupted
     reason: str | None
-    periods: int
+    periods: int  # samples produced (log rows)
     duration_s: float  # session time reached
     pacer: dict = field(default_factory=dict)
     safety_clips: int = 0
+    fault: str | None = None  # kind: a DeviceFault kind, "safety", "tracking_error", "exception"
+    phases: dict = field(default_factory=dict)  # per phase: first and last sample time, samples
+    gc: dict = field(default_factory=dict)
 
 
 def log_row(s: LoopSample) -> tuple:
-    """One log.csv row (controller.runtime.logs.LOG_COLUMNS) for a loop sample."""
+    """One log.csv row (controller.runtime.logs.LOG_COLUMNS, then the phase) for a loop sample."""
     meas_p = s.meas.pressure_mpa if s.meas.pressure_mpa is not None else (math.nan,) * 6
     return (
         s.time_s, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad,
-        *s.pressure_mpa, *meas_p, *s.output.tau_ref_nm, s.saturation_mask,
+        *s.pressure_mpa, *meas_p, *s.output.tau_ref_nm, s.saturation_mask, s.phase,
     )
 
 
@@ -147,59 +280,134 @@ class ControlLoop:
         log: LogWriter | None = None,
         observer: Callable[[LoopSample], None] | None = None,
         stop: StopSignal | None = None,
+        soft_stop: StopSignal | None = None,
+        retreat: bool = False,
+        retreat_s: float = MAX_RETREAT_S,
+        supervision: Supervision | None = None,
+        rom_rad=None,
     ) -> None:
+        """``trajectory``: a :class:`SessionReference` (phases) or a plain trajectory (run only).
+        ``duration_s``: of the run phase. ``retreat``: retreat to rest after the run's end
+        (a soft stop always retreats). ``rom_rad``: the range of motion the retreat keeps to."""
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ValueError(f"duration_s must be positive, got {duration_s}")
+        if not (math.isfinite(retreat_s) and 0 < retreat_s <= MAX_RETREAT_S):
+            raise ValueError(f"retreat_s must be within (0, {MAX_RETREAT_S}] s, got {retreat_s}")
         self.device = device
         self.controller = controller
-        self.trajectory = trajectory
+        self.reference = trajectory if isinstance(trajectory, SessionReference) else SessionReference(trajectory)
         self.safety = safety
         self.rate_hz = float(rate_hz)
         self.duration_s = float(duration_s)
-        self.pacer = pacer if pacer is not None else FastPacer()
+        self.pacer = pacer if pacer is not None else pacer_for(device, rate_hz)
         self.log = log
         self.observer = observer
         self.stop = stop
+        self.soft_stop = soft_stop
+        self.retreat = bool(retreat)
+        self.retreat_s = float(retreat_s)
+        self.supervision = supervision if supervision is not None else Supervision()
+        self.rom_rad = rom_rad
 
     def run(self) -> LoopResult:
-        """Run to the end of the session (or a stop); the device is vented however it ends."""
+        """Run the phases to the end (or a stop); the device is vented however it ends."""
         period = 1.0 / self.rate_hz
-        n = int(math.floor(self.duration_s * self.rate_hz + 1e-9)) + 1  # samples at 0 .. duration
-        device, ctrl, traj, safety = self.device, self.controller, self.trajectory, self.safety
+        reference = self.reference
+        n_approach = int(round(reference.approach_s * self.rate_hz))
+        n_run = int(math.floor(self.duration_s * self.rate_hz + 1e-9)) + 1  # samples at 0 .. duration
+        last_run = n_approach + n_run - 1
+        retreat_end = -1  # index of the last retreat sample, once a retreat has begun
+        device, ctrl, safety = self.device, self.controller, self.safety
         log_append = self.log.append if self.log is not None else None
-        observer, stop, pacer = self.observer, self.stop, self.pacer
-        ended, reason, t = "completed", None, 0.0
+        with_phase = bool(getattr(self.log, "phase", False))
+        observer, stop, soft_stop, pacer = self.observer, self.stop, self.soft_stop, self.pacer
+        supervisor = _Supervisor(self.supervision, device)
+        ended, reason, fault, t = "completed", None, None, 0.0
+        end_when_done = ("completed", None)
         done = 0  # periods that produced a sample (a log row)
+        phases: dict[str, dict] = {}
+        phase = "approach" if n_approach > 0 else "run"
+        paced = getattr(pacer, "paced", False)
+        gc_state = {"disabled": False, "collections": 0, "max_collect_s": 0.0}
+        was_enabled = gc.isenabled()
+        if paced:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            gc_state["disabled"] = True
+
+        def begin_retreat(k: int) -> int:
+            path = reference.begin_retreat(k * period, period, self.retreat_s, self.rom_rad)
+            return k + int(round(path.duration_s * self.rate_hz))
+
         ctrl.reset()
         pacer.start()
+        k = 0
         try:
-            for k in range(n):
-                t = k * period
+            while True:
                 if stop is not None and stop.is_set():
                     ended, reason = "stopped", "stop requested"
                     break
-                pacer.wait_until(t)
+                if retreat_end < 0:
+                    if soft_stop is not None and soft_stop.is_set():
+                        retreat_end = begin_retreat(k)
+                        end_when_done = ("stopped", "soft stop: retreated to rest")
+                    elif k > last_run:
+                        if not self.retreat:
+                            break
+                        retreat_end = begin_retreat(last_run)
+                elif k > retreat_end:
+                    break
+                now_phase = "retreat" if retreat_end >= 0 else ("approach" if k < n_approach else "run")
+                if now_phase != phase:
+                    if paced:
+                        c0 = time.perf_counter()
+                        gc.collect()
+                        gc_state["collections"] += 1
+                        gc_state["max_collect_s"] = max(gc_state["max_collect_s"], time.perf_counter() - c0)
+                    phase = now_phase
+                t = k * period
+                lateness = pacer.wait_until(t)
                 device.advance_to(t)
-                meas = device.read()
-                ref = traj.sample(t)
+                meas = supervisor.measurement(t, device.read())
+                ref = reference.sample(t)
                 out = ctrl.step(ref, meas)
                 verdict = safety.filter(t, (meas.hip_rad, meas.knee_rad), out.pressure_mpa)
                 device.command(verdict.pressure_mpa)
-                sample = LoopSample(t, ref, meas, out, verdict.pressure_mpa, out.saturation_mask)
+                sample = LoopSample(t, ref, meas, out, verdict.pressure_mpa, out.saturation_mask, phase,
+                                    lateness or 0.0)
                 if log_append is not None:
-                    log_append(log_row(sample))
-                done = k + 1
+                    row = log_row(sample)
+                    log_append(row if with_phase else row[:-1])
+                done += 1
+                span = phases.get(phase)
+                if span is None:
+                    phases[phase] = {"start_s": t, "end_s": t, "samples": 1}
+                else:
+                    span["end_s"] = t
+                    span["samples"] += 1
                 if observer is not None:
                     observer(sample)
                 if verdict.stop:
-                    ended, reason = "aborted", verdict.reason
+                    ended, reason, fault = "aborted", verdict.reason, "safety"
                     break
+                why = supervisor.tracking(t, ref, meas)
+                if why is not None:
+                    ended, reason, fault = "aborted", why, "tracking_error"
+                    break
+                k += 1
+            else:  # pragma: no cover - the loop only leaves by break
+                pass
+            if ended == "completed":
+                ended, reason = end_when_done
         except KeyboardInterrupt:
             ended, reason = "interrupted", "interrupted by the user"
+        except DeviceFault as error:
+            ended, reason, fault = "aborted", error.reason, error.kind
         except Exception as error:  # a failing controller or device must vent, then report
-            ended, reason = "aborted", f"{type(error).__name__}: {error}"
+            ended, reason, fault = "aborted", f"{type(error).__name__}: {error}", "exception"
         finally:
             safety.vent(reason or "session ended")
             try:
@@ -207,6 +415,11 @@ class ControlLoop:
             except Exception:
                 pass
             device.vent()
+            if paced:
+                gc.unfreeze()
+                if was_enabled:
+                    gc.enable()
+                gc.collect()
         return LoopResult(
             ended=ended,
             reason=reason,
@@ -214,4 +427,7 @@ class ControlLoop:
             duration_s=t,
             pacer=pacer.stats.as_dict(),
             safety_clips=safety.clip_count,
+            fault=fault,
+            phases=phases,
+            gc=gc_state,
         )

@@ -22,14 +22,17 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from controller import __version__
 from controller.control.controllers import Controller, make_controller
 from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER_SINE_RAD
-from controller.interface.device import Measurement
-from controller.devices.simulated import SimulatedDevice
-from controller.interface.device import Device
+from controller.devices import DEVICE_KINDS, make_device
+from controller.interface.device import Device, DeviceError, DeviceFault, Measurement
 from controller.sim.effects import Effect, EffectError, parse_effects
 from controller.control.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
 from controller.runtime.logs import LogWriter, write_meta
-from controller.runtime.loop import ControlLoop, FastPacer, LoopResult, LoopSample, RealTimePacer, StopSignal
-from controller.control.metrics import DEFAULT_SETTLE_S, TrackingMetrics, time_to_reach_s, tracking_metrics
+from controller.runtime.loop import ControlLoop, LoopResult, LoopSample, StopSignal, Supervision
+from controller.runtime.meta import SessionMeta
+from controller.runtime.phases import (
+    DEFAULT_APPROACH_MIN_S, DEFAULT_APPROACH_SPEED_RAD_S, MAX_RETREAT_S, SessionReference, plan_approach,
+)
+from controller.control.metrics import DEFAULT_SETTLE_S, StreamingMetrics, StreamingTimeToReach, TrackingMetrics
 from controller.model.orthosis import OrthosisModel
 from controller.model.params import OrthosisParams, params_hash
 from controller.runtime.files import load_params, recorded_trajectory_from_file
@@ -83,13 +86,29 @@ class SessionConfig(BaseModel):
     lag_compensation: bool = False
     base_force_n: float | None = Field(default=None, ge=0.0, le=1000.0)
     rate_hz: float | None = Field(default=None, ge=10.0, le=5000.0)
-    duration_s: float = Field(default=20.0, gt=0.0, le=24 * 3600.0)
+    duration_s: float = Field(default=20.0, gt=0.0, le=24 * 3600.0, description="of the run phase")
     seed: int = 0
     effects: list[str] = Field(default_factory=list, description="cause[:where]=value, as on the command line")
     params_file: str | None = None
     scale_to_fit: bool = False
     settle_s: float = Field(default=DEFAULT_SETTLE_S, ge=0.0)
     name: str | None = Field(default=None, description="session folder name; default: time and kind")
+    device: Literal[DEVICE_KINDS] = Field(default="simulator", description="the rig the session runs on")
+    approach: bool | None = Field(
+        default=None, description="approach the trajectory's first state from where the leg is, before the run; "
+        "None: when the leg is farther than approach_tolerance_rad from it")
+    approach_tolerance_rad: float = Field(default=0.05, gt=0.0, le=0.5)
+    approach_min_s: float = Field(default=DEFAULT_APPROACH_MIN_S, ge=1.0, le=60.0)
+    approach_speed_rad_s: float = Field(default=DEFAULT_APPROACH_SPEED_RAD_S, gt=0.0, le=3.0)
+    retreat: bool = Field(default=False, description="retreat to rest after the run (a soft stop always does)")
+    retreat_s: float = Field(default=MAX_RETREAT_S, gt=0.0, le=MAX_RETREAT_S)
+    tracking_error_limit_rad: float | None = Field(default=0.5, gt=0.0, le=3.2,
+                                                   description="abort when a joint is farther than this ...")
+    tracking_error_limit_s: float = Field(default=0.5, ge=0.0, le=60.0, description="... for longer than this")
+    max_measurement_age_s: float | None = Field(default=0.05, gt=0.0, le=10.0,
+                                                description="an older measurement is a device fault")
+    stuck_sensor_s: float | None = Field(default=0.5, gt=0.0, le=60.0,
+                                         description="a reading unchanged this long while its reference moves")
 
     @field_validator("effects")
     @classmethod
@@ -119,6 +138,7 @@ class Prepared:
     effects: tuple[Effect, ...]
     rate_hz: float
     feasibility: FeasibilityReport
+    controller_for: Callable[[Trajectory], Controller]
 
 
 def prepare(config: SessionConfig, params: OrthosisParams | None = None) -> Prepared:
@@ -149,7 +169,7 @@ def prepare(config: SessionConfig, params: OrthosisParams | None = None) -> Prep
         raise SessionError(str(error)) from None
     if not report.ok:
         raise SessionError(f"trajectory refused: {report.first_message()} (ask to scale it to fit, or change it)")
-    return Prepared(config, params, model, trajectory, controller_for(trajectory), effects, rate, report)
+    return Prepared(config, params, model, trajectory, controller_for(trajectory), effects, rate, report, controller_for)
 
 
 @dataclass
@@ -159,9 +179,8 @@ class SessionResult:
     loop: LoopResult
     metrics: TrackingMetrics | None
     extra_metrics: dict
-    meta: dict
-    # In-memory copy of what was logged (the metrics are computed from it).
-    arrays: dict
+    meta: dict  # what meta.json holds
+    meta_model: SessionMeta
 
 
 def _session_id(config: SessionConfig, start: _dt.datetime) -> str:
@@ -171,110 +190,68 @@ def _session_id(config: SessionConfig, start: _dt.datetime) -> str:
     return f"{start:%Y%m%dT%H%M%S}Z-{tag}-{secrets.token_hex(2)}"
 
 
-class _Recorder:
-    """Keeps what the metrics need, as the loop goes (lists of floats: cheap appends)."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple] = []
-
-    def __call__(self, s: LoopSample) -> None:
-        self.rows.append((s.time_s, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad,
-                          s.saturation_mask))
-
-    def arrays(self) -> dict:
-        a = np.asarray(self.rows, dtype=float).reshape(-1, 6)
-        keys = ("time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad", "saturation_mask")
-        return {k: a[:, i] for i, k in enumerate(keys)}
+def reference_start(prep: Prepared) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
+    """The command line's start policy for the simulator: the leg at the reference's first state
+    (angles and velocities), the regulators settled at the controller's first command (passed by
+    the safety layer). Returns (initial_state, initial_pressure_mpa)."""
+    r0 = prep.trajectory.sample(0.0)
+    first = prep.controller.settled_pressure_mpa(r0, Measurement(0.0, r0.hip_rad, r0.knee_rad))
+    safe0 = SafetyLayer(prep.params).filter(0.0, (r0.hip_rad, r0.knee_rad), first)
+    prep.controller.reset()
+    return (r0.hip_rad, r0.knee_rad, r0.hip_rad_s, r0.knee_rad_s), safe0.pressure_mpa
 
 
-def run_session(
-    config: SessionConfig,
-    out_dir: str | Path,
-    paced: bool = False,
-    stop: StopSignal | None = None,
-    observer: Callable[[LoopSample], None] | None = None,
-    params: OrthosisParams | None = None,
-    device: Device | None = None,
-    overwrite: bool = False,
-) -> SessionResult:
-    """Prepare, run and log one session on the simulator (or a given device).
+def session_device(config: SessionConfig, *, realtime: bool = True, start: Literal["rest", "reference"] = "rest",
+                   params: OrthosisParams | None = None) -> Device:
+    """The device a session request names, built by the factory (controller.devices.make_device).
 
-    A session folder that already holds a log is refused unless ``overwrite``: nothing is lost.
+    ``start`` (simulator only): ``rest``, hanging at rest with the regulators vented, as a real leg
+    starts (the session then approaches the trajectory); ``reference``, at the reference's first
+    state with the regulators settled (the command line's policy). Raises SessionError (one line)
+    for a request that cannot be built, e.g. ``hardware`` today.
     """
     prep = prepare(config, params)
-    rate, traj, controller = prep.rate_hz, prep.trajectory, prep.controller
-    period = 1.0 / rate
-    if device is None:
-        # Start at the reference's first state, regulators settled at the first command.
-        r0 = traj.sample(0.0)
-        first = controller.settled_pressure_mpa(r0, Measurement(0.0, r0.hip_rad, r0.knee_rad))
-        safe0 = SafetyLayer(prep.params).filter(0.0, (r0.hip_rad, r0.knee_rad), first)
-        device = SimulatedDevice(prep.params, period, prep.effects, config.seed,
-                                 initial_state=(r0.hip_rad, r0.knee_rad, r0.hip_rad_s, r0.knee_rad_s),
-                                 initial_pressure_mpa=safe0.pressure_mpa)
-        controller.reset()
-    start = _dt.datetime.now(_dt.timezone.utc)
-    session_id = _session_id(config, start)
-    folder = Path(out_dir) / session_id
-    if (folder / "log.csv").exists() and not overwrite:
-        raise SessionError(f"session folder {folder} already holds a log; choose another name")
-    folder.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "format": "airgait-session/1",
-        "session_id": session_id,
-        "software": {"name": "airgait", "version": __version__},
-        "start_time": start.isoformat(),
-        "end_time": None,
-        "ended": "running",
-        "reason": None,
-        "trajectory": traj.describe(),
-        "controller": controller.describe(),
-        "device": device.describe(),
-        "rate_hz": rate,
-        "duration_s": config.duration_s,
-        "seed": config.seed,
-        "effects": [e.spec() for e in prep.effects],
-        "model": {
-            "file": config.params_file or "built-in defaults",
-            "hash": params_hash(prep.params),
-            "parameters": prep.params.model_dump(mode="json"),
-        },
-        "request": config.model_dump(mode="json"),
-        "feasibility": {"worst_capacity_margin": prep.feasibility.worst_capacity_margin},
-    }
-    write_meta(folder / "meta.json", meta)
-    log = LogWriter(folder / "log.csv", threaded=paced)
-    recorder = _Recorder()
-
-    def observe(sample: LoopSample) -> None:
-        recorder(sample)
-        if observer is not None:
-            observer(sample)
-
-    pacer = RealTimePacer(period) if paced else FastPacer()
-    loop = ControlLoop(device, controller, traj, SafetyLayer(prep.params), rate, config.duration_s,
-                       pacer=pacer, log=log, observer=observe, stop=stop)
-    device.open()
+    state = pressure = None
+    if start == "reference":
+        state, pressure = reference_start(prep)
+    elif start != "rest":
+        raise SessionError(f"start must be 'rest' or 'reference', got {start!r}")
     try:
-        result = loop.run()
-    finally:
-        device.close()
-        log.close()
-    arrays = recorder.arrays()
-    metrics = None
-    extra: dict = {}
-    if len(arrays["time_s"]) >= 4:
-        metrics = tracking_metrics(arrays["time_s"], arrays["hip_ref_rad"], arrays["knee_ref_rad"],
-                                   arrays["hip_rad"], arrays["knee_rad"], prep.params.links,
-                                   arrays["saturation_mask"], settle_s=config.settle_s,
-                                   max_lag_s=0.5 * traj.period_s,
-                                   period_samples=int(round(traj.period_s * rate)))
+        return make_device(config.device, prep.params, 1.0 / prep.rate_hz, effects=prep.effects, seed=config.seed,
+                           realtime=realtime, initial_state=state, initial_pressure_mpa=pressure)
+    except DeviceError as error:
+        raise SessionError(str(error)) from None
+
+
+class _Recorder:
+    """What the metrics need, taken from the run phase's samples as the loop goes (bounded:
+    streaming metrics, no copy of the log)."""
+
+    def __init__(self, prep: Prepared, approach_s: float) -> None:
+        traj, rate, config = prep.trajectory, prep.rate_hz, prep.config
+        self.approach_s = approach_s
+        self.metrics = StreamingMetrics(prep.params.links, 1.0 / rate, max_lag_s=0.5 * traj.period_s,
+                                        settle_s=config.settle_s, period_samples=int(round(traj.period_s * rate)))
+        self.reach = None
         if isinstance(traj, SquareTrajectory):
-            starts = traj.transition_times_s(float(arrays["time_s"][-1]))
-            starts = starts[starts >= config.settle_s]
-            hold = 0.5 * traj.period_s - traj.transition_s
-            reach = {j: time_to_reach_s(arrays["time_s"], arrays[f"{j}_ref_rad"], arrays[f"{j}_rad"], starts,
-                                        traj.transition_s, hold) for j in ("hip", "knee")}
+            self.reach = StreamingTimeToReach(traj.transition_times_s(config.duration_s), traj.transition_s,
+                                              0.5 * traj.period_s - traj.transition_s, 1.0 / rate, config.settle_s)
+        self.run_samples = 0
+
+    def __call__(self, s: LoopSample) -> None:
+        if s.phase != "run":
+            return
+        t = s.time_s - self.approach_s if self.approach_s else s.time_s
+        self.run_samples += 1
+        self.metrics.append(t, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad, s.saturation_mask)
+        if self.reach is not None:
+            self.reach.append(t, s.ref.hip_rad, s.ref.knee_rad, s.meas.hip_rad, s.meas.knee_rad)
+
+    def results(self) -> tuple[TrackingMetrics | None, dict]:
+        metrics = self.metrics.result() if self.run_samples >= 4 else None
+        extra: dict = {}
+        if metrics is not None and self.reach is not None:
+            reach = self.reach.finish()
             values = [v for j in reach for v in reach[j] if not math.isnan(v)]
             extra["time_to_reach_s"] = {
                 "mean": float(np.mean(values)) if values else math.nan,
@@ -282,16 +259,134 @@ def run_session(
                 "knee": reach["knee"],
                 "unreached": sum(1 for j in reach for v in reach[j] if math.isnan(v)),
             }
-    meta.update(
+        return metrics, extra
+
+
+def run_session(
+    config: SessionConfig,
+    out_dir: str | Path,
+    stop: StopSignal | None = None,
+    soft_stop: StopSignal | None = None,
+    observer: Callable[[LoopSample], None] | None = None,
+    device: Device | None = None,
+    params: OrthosisParams | None = None,
+    overwrite: bool = False,
+) -> SessionResult:
+    """Prepare, run and log one session; returns when it has ended (vented) and its files are
+    written: ``<out_dir>/<session_id>/log.csv`` and ``meta.json``.
+
+    ``device``: the rig (controller.devices.make_device, or :func:`session_device`); its kind
+    must be the one the request names. None: the command line's simulator, batch, started at
+    the reference's first state. The loop paces itself to the wall clock when the device is a
+    real-time one. ``stop``: vent at once; ``soft_stop``: retreat to rest, then vent (anything
+    with ``is_set()``). ``observer(sample)``: every sample (with its phase), must not block.
+    A session folder that already holds a log is refused unless ``overwrite``: nothing is lost.
+    """
+    prep = prepare(config, params)
+    rate, traj = prep.rate_hz, prep.trajectory
+    period = 1.0 / rate
+    at_reference = device is None
+    if device is None:
+        if config.device != "simulator":
+            try:
+                make_device(config.device, prep.params, period)
+            except DeviceError as error:
+                raise SessionError(str(error)) from None
+        state, pressure = reference_start(prep)
+        device = make_device("simulator", prep.params, period, effects=prep.effects, seed=config.seed,
+                             initial_state=state, initial_pressure_mpa=pressure)
+    elif getattr(device, "kind", None) != config.device:
+        raise SessionError(f"the session asks for device '{config.device}' but was given a '{device.kind}' device")
+    start = _dt.datetime.now(_dt.timezone.utc)
+    session_id = _session_id(config, start)
+    folder = Path(out_dir) / session_id
+    if (folder / "log.csv").exists() and not overwrite:
+        raise SessionError(f"session folder {folder} already holds a log; choose another name")
+    folder.mkdir(parents=True, exist_ok=True)
+
+    device.open()
+    approach = None
+    early: LoopResult | None = None
+    if config.approach is not False and not at_reference:
+        try:
+            m0 = device.read()
+            r0 = traj.sample(0.0)
+            far = max(abs(m0.hip_rad - r0.hip_rad), abs(m0.knee_rad - r0.knee_rad)) > config.approach_tolerance_rad
+            if config.approach or far:
+                approach = plan_approach((m0.hip_rad, m0.knee_rad), r0, period, config.approach_min_s,
+                                         config.approach_speed_rad_s, prep.params.joints.rom_rad,
+                                         prep.params.safety.rom_tolerance_rad)
+        except DeviceFault as error:
+            early = LoopResult("aborted", error.reason, 0, 0.0, fault=error.kind)
+        except TrajectoryError as error:
+            device.vent()
+            device.close()
+            raise SessionError(str(error)) from None
+    reference = SessionReference(traj, approach)
+    controller = prep.controller_for(reference) if approach is not None or config.lag_compensation else prep.controller
+    meta = SessionMeta(
+        session_id=session_id,
+        software={"name": "airgait", "version": __version__},
+        start_time=start.isoformat(),
+        end_time=None,
+        ended="running",
+        reason=None,
+        trajectory=traj.describe(),
+        controller=controller.describe(),
+        device=device.describe(),
+        rate_hz=rate,
+        duration_s=config.duration_s,
+        seed=config.seed,
+        effects=[e.spec() for e in prep.effects],
+        model={
+            "file": config.params_file or "built-in defaults",
+            "hash": params_hash(prep.params),
+            "parameters": prep.params.model_dump(mode="json"),
+        },
+        request=config.model_dump(mode="json"),
+        feasibility={"worst_capacity_margin": prep.feasibility.worst_capacity_margin},
+        plan={"approach_s": reference.approach_s, "retreat": config.retreat, "retreat_s": config.retreat_s},
+    )
+    write_meta(folder / "meta.json", meta.to_json_dict())
+    log = LogWriter(folder / "log.csv", threaded=bool(getattr(device, "realtime", False)), phase=True)
+    recorder = _Recorder(prep, reference.approach_s)
+
+    def observe(sample: LoopSample) -> None:
+        recorder(sample)
+        if observer is not None:
+            observer(sample)
+
+    supervision = Supervision(max_measurement_age_s=config.max_measurement_age_s,
+                              tracking_error_rad=config.tracking_error_limit_rad,
+                              tracking_error_s=config.tracking_error_limit_s, stuck_s=config.stuck_sensor_s)
+    loop = ControlLoop(device, controller, reference, SafetyLayer(prep.params), rate, config.duration_s,
+                       log=log, observer=observe, stop=stop, soft_stop=soft_stop, retreat=config.retreat,
+                       retreat_s=config.retreat_s, supervision=supervision, rom_rad=prep.params.joints.rom_rad)
+    try:
+        if early is None:
+            result = loop.run()
+        else:
+            device.vent()
+            result = early
+    finally:
+        device.close()
+        log.close()
+    metrics, extra = recorder.results()
+    updates = dict(
         end_time=_dt.datetime.now(_dt.timezone.utc).isoformat(),
         ended=result.ended,
         reason=result.reason,
+        fault=result.fault,
         periods=result.periods,
         session_time_s=result.duration_s,
         pacer=result.pacer,
         safety_clips=result.safety_clips,
+        phases=result.phases,
+        gc=result.gc,
         metrics=metrics.as_dict() if metrics else None,
         **({"extra_metrics": extra} if extra else {}),
     )
-    write_meta(folder / "meta.json", meta)
-    return SessionResult(session_id, folder, result, metrics, extra, meta, arrays)
+    meta = SessionMeta.model_validate({**meta.model_dump(exclude_unset=True), **updates})
+    meta_dict = meta.to_json_dict()
+    write_meta(folder / "meta.json", meta_dict)
+    return SessionResult(session_id, folder, result, metrics, extra, meta_dict, meta)

@@ -1,0 +1,115 @@
+"""``meta.json`` as pydantic models: written by the session runner, returned by the server.
+
+The fields are those of the shared FORMATS.md (session id, trajectory, device, model parameters
+or their file and hash, software version, start and end time, how it ended) plus this project's
+own (controller, rate, request, metrics, loop timing, phases). Unknown keys are kept (a newer
+writer's fields survive a read by an older reader). Numbers that are not finite (a delay at zero
+amplitude) are written as ``null``: the file is always valid JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict
+
+META_FORMAT = "airgait-session/1"
+ENDINGS = ("running", "completed", "stopped", "aborted", "interrupted")
+
+
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow", ser_json_inf_nan="null")
+
+
+class SoftwareInfo(_Open):
+    name: str = "airgait"
+    version: str
+
+
+class ModelInfo(_Open):
+    file: str  # the parameter file, or "built-in defaults"
+    hash: str
+    parameters: dict[str, Any]
+
+
+class PacerInfo(_Open):
+    """Lateness of the loop's period starts (all zero in a batch run, which does not wait)."""
+
+    periods: int = 0
+    late_periods: int = 0
+    overruns: int = 0  # periods that started more than one period late
+    longest_overrun_streak: int = 0
+    max_lateness_s: float = 0.0
+    mean_lateness_s: float = 0.0
+    p50_lateness_s: float = 0.0
+    p99_lateness_s: float = 0.0
+    resolution_s: float = 1e-5
+
+
+class MetricsInfo(_Open):
+    rmse_hip_rad: float | None
+    rmse_knee_rad: float | None
+    max_error_hip_rad: float | None
+    max_error_knee_rad: float | None
+    delay_hip_s: float | None
+    delay_knee_s: float | None
+    ankle_rmse_m: float | None
+    ankle_max_m: float | None
+    ankle_path_deviation_m: float | None
+    saturation_s: float | None
+    saturation_fraction: float | None
+    samples: int
+
+
+class PhaseSpan(_Open):
+    start_s: float
+    end_s: float
+    samples: int
+
+
+class PhasePlan(_Open):
+    approach_s: float = 0.0  # 0: no approach (the leg started at the reference)
+    retreat: bool = False  # retreat to rest after the run's end (a soft stop always does)
+    retreat_s: float = 2.0
+
+
+class SessionMeta(_Open):
+    format: str = META_FORMAT
+    session_id: str
+    software: SoftwareInfo
+    start_time: str  # ISO 8601, UTC
+    end_time: str | None = None
+    ended: Literal["running", "completed", "stopped", "aborted", "interrupted"] = "running"
+    reason: str | None = None
+    fault: str | None = None  # the fault's kind when aborted (a device fault, safety, tracking_error ...)
+    trajectory: dict[str, Any]
+    controller: dict[str, Any]
+    device: dict[str, Any]
+    rate_hz: float
+    duration_s: float
+    seed: int
+    effects: list[str]
+    model: ModelInfo
+    request: dict[str, Any]
+    feasibility: dict[str, Any]
+    plan: PhasePlan = PhasePlan()
+    # Filled in when the session ends:
+    periods: int | None = None
+    session_time_s: float | None = None
+    pacer: PacerInfo | None = None
+    safety_clips: int | None = None
+    phases: dict[str, PhaseSpan] | None = None
+    gc: dict[str, Any] | None = None
+    metrics: MetricsInfo | None = None
+    extra_metrics: dict[str, Any] | None = None
+
+    def to_json_dict(self) -> dict:
+        """What meta.json holds (the keys set, non-finite numbers as null)."""
+        return json.loads(self.model_dump_json(exclude_unset=True))
+
+
+def read_meta(path: str | Path) -> SessionMeta:
+    """A meta.json read back into the model (raises OSError, ValueError on a bad file)."""
+    return SessionMeta.model_validate_json(Path(path).read_bytes())
