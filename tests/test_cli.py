@@ -69,7 +69,7 @@ def test_simulate_writes_the_log_layout_and_prints_metrics(capsys, tmp_path):
     folder = tmp_path / "s1"
     with open(folder / "log.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
-    assert list(rows[0].keys()) == list(LOG_COLUMNS)
+    assert list(rows[0].keys()) == [*LOG_COLUMNS, "phase"]  # the phase: an optional column
     assert len(rows) == 3 * 200 + 1
     assert "tau_ref_hip_nm" in rows[0] and "tau_ref_knee_nm" in rows[0]
     meta = json.loads((folder / "meta.json").read_text())

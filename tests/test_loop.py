@@ -24,7 +24,7 @@ from controller.runtime.loop import ControlLoop, FastPacer, RealTimePacer
 from controller.model.orthosis import OrthosisModel
 from controller.model.facts import MUSCLE_NAMES
 from controller.control.safety import SafetyLayer
-from controller.runtime.session import SessionConfig, SessionError, TrajectorySpec, run_session
+from controller.runtime.session import SessionConfig, SessionError, TrajectorySpec, run_session, session_device
 from controller.control.trajectories import SineTrajectory
 
 ZEROS = (0.0,) * 6
@@ -138,7 +138,7 @@ def test_the_paper_sine_touching_the_knee_limit_completes(params, tmp_path):
     config = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=1.0), duration_s=2.0)
     result = run_session(config, tmp_path)
     assert result.loop.ended == "completed"
-    knee = result.arrays["knee_rad"]
+    knee = read_log(result.folder)["knee_rad"]
     assert knee.min() < KNEE_ROM[0]
     assert knee.min() > KNEE_ROM[0] - params.safety.rom_tolerance_rad
 
@@ -381,7 +381,7 @@ def test_the_fast_pacer_counts_periods_without_waiting(params, model):
 # ------------------------------------------------------------------ paced and in another process
 def test_a_paced_session_completes_with_the_threaded_writer_and_logs_every_row(tmp_path):
     config = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=0.5), duration_s=0.5, name="paced")
-    result = run_session(config, tmp_path, paced=True)
+    result = run_session(config, tmp_path, device=session_device(config, realtime=True, start="reference"))
     assert result.loop.ended == "completed"
     log = read_log(tmp_path / "paced")
     assert len(log) == 101 == result.meta["periods"]
@@ -398,11 +398,16 @@ def _data_rows(path: Path) -> int:
         return 0
 
 
+def _run_paced_child(config, out, stop):
+    # As the session server does: the device built by the factory, real time, in the child.
+    run_session(config, out, stop=stop, device=session_device(config, realtime=True))
+
+
 def test_a_session_in_its_own_process_stops_on_a_multiprocessing_event(tmp_path):
     ctx = multiprocessing.get_context("spawn")
     stop = ctx.Event()
     config = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=0.5), duration_s=120.0, name="child")
-    proc = ctx.Process(target=run_session, args=(config, str(tmp_path)), kwargs={"paced": True, "stop": stop})
+    proc = ctx.Process(target=_run_paced_child, args=(config, str(tmp_path), stop))
     proc.start()
     try:
         log_path = tmp_path / "child" / "log.csv"

@@ -73,37 +73,41 @@ class Quintic(NamedTuple):
 
 
 class JointPath(NamedTuple):
+    """Both joints' quintics over the same duration, after an optional hold at the start."""
+
     hip: Quintic
     knee: Quintic
+    hold_s: float = 0.0  # at rest at the start state before the quintics begin
 
     @property
     def duration_s(self) -> float:
-        return self.hip.duration_s
+        return self.hold_s + self.hip.duration_s
 
     def sample(self, t_s: float) -> RefSample:
-        p1, v1, a1 = self.hip.at(t_s)
-        p2, v2, a2 = self.knee.at(t_s)
+        t = t_s - self.hold_s
+        p1, v1, a1 = self.hip.at(t)
+        p2, v2, a2 = self.knee.at(t)
         return RefSample(p1, p2, v1, v2, a1, a2)
 
     @classmethod
-    def between(cls, start: RefSample, end: RefSample, duration_s: float) -> "JointPath":
+    def between(cls, start: RefSample, end: RefSample, duration_s: float, hold_s: float = 0.0) -> "JointPath":
         return cls(Quintic.between(start.hip_rad, start.hip_rad_s, start.hip_rad_s2,
                                    end.hip_rad, end.hip_rad_s, end.hip_rad_s2, duration_s),
                    Quintic.between(start.knee_rad, start.knee_rad_s, start.knee_rad_s2,
-                                   end.knee_rad, end.knee_rad_s, end.knee_rad_s2, duration_s))
+                                   end.knee_rad, end.knee_rad_s, end.knee_rad_s2, duration_s), hold_s)
 
     def leaves(self, rom_rad: Sequence[tuple[float, float]] | None, margin_rad: float = 0.0) -> float:
         """How far [rad] the path goes outside the range of motion (0: it stays inside)."""
         if rom_rad is None:
             return 0.0
         worst = 0.0
-        for q, (lo, hi) in zip(self, rom_rad):
+        for q, (lo, hi) in zip((self.hip, self.knee), rom_rad):
             qmin, qmax, _ = q.extremes()
             worst = max(worst, (lo - margin_rad) - qmin, qmax - (hi + margin_rad))
         return worst
 
     def peak_speed_rad_s(self) -> float:
-        return max(q.extremes()[2] for q in self)
+        return max(q.extremes()[2] for q in (self.hip, self.knee))
 
 
 def _whole_periods(duration_s: float, period_s: float) -> float:
@@ -123,7 +127,10 @@ def plan_approach(
 
     The shortest duration >= ``min_s`` (whole control periods) whose path keeps its peak speed
     within ``max_speed_rad_s`` (or the end speed, if that is higher) and stays in the range of
-    motion; raises TrajectoryError when no path up to 60 s does.
+    motion. A fast first state close to a limit (the paper's knee sine starts at 0.4 rad with
+    1.26 rad/s, the leg rests at the 0 rad limit) has no such quintic of 1 s or more: the path
+    is then the longest shorter quintic that stays inside, after a hold at rest that makes the
+    whole >= ``min_s``. Raises TrajectoryError when no path does.
     """
     if not (math.isfinite(min_s) and min_s >= 1.0):
         raise TrajectoryError(f"an approach lasts at least 1 s, got {min_s}")
@@ -141,6 +148,12 @@ def plan_approach(
         if best is None or out < best[0]:
             best = (out, path)
         duration *= 1.1
+    n_min = int(round(_whole_periods(min_s, period_s) / period_s))
+    for frac in np.arange(0.95, 0.05, -0.05):
+        n = max(2, int(round(n_min * frac)))
+        path = JointPath.between(rest, first, n * period_s, hold_s=(n_min - n) * period_s)
+        if path.leaves(rom_rad, rom_margin_rad) <= 0.0 and path.peak_speed_rad_s() <= speed_limit:
+            return path
     raise TrajectoryError(
         f"no approach from hip {rest.hip_rad:.3f}, knee {rest.knee_rad:.3f} rad to the trajectory's first state "
         f"(hip {first.hip_rad:.3f}, knee {first.knee_rad:.3f} rad, speed {end_speed:.2f} rad/s) stays within "
