@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from controller import __version__
 from controller.control.controllers import Controller, make_controller
-from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER_SINE_RAD
+from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, HANGING_POSTURE_RAD, PAPER_SINE_RAD
 from controller.devices import DEVICE_KINDS, make_device
 from controller.interface.device import Device, DeviceError, DeviceFault, Measurement
 from controller.sim.effects import Effect, EffectError, parse_effects
@@ -201,21 +201,41 @@ def reference_start(prep: Prepared) -> tuple[tuple[float, float, float, float], 
     return (r0.hip_rad, r0.knee_rad, r0.hip_rad_s, r0.knee_rad_s), safe0.pressure_mpa
 
 
-def session_device(config: SessionConfig, *, realtime: bool = True, start: Literal["rest", "reference"] = "rest",
+def rest_start(prep: Prepared) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
+    """The simulator hanging at rest, its regulators settled at the controller's command for
+    holding that posture (the co-contraction). From vented regulators instead, the inflation
+    transient pulls the knee up to 0.033 rad below its 0 rad limit (measured with the paper
+    controller), beyond the safety layer's 0.03 rad tolerance; a rig will need a force ramp at
+    start-up (the hardware issue). Returns (initial_state, initial_pressure_mpa)."""
+    from controller.control.trajectories import RefSample
+
+    hip, knee = HANGING_POSTURE_RAD
+    rest = RefSample(hip, knee, 0.0, 0.0, 0.0, 0.0)
+    held = prep.controller.settled_pressure_mpa(rest, Measurement(0.0, hip, knee))
+    safe = SafetyLayer(prep.params).filter(0.0, (hip, knee), held)
+    prep.controller.reset()
+    return (hip, knee, 0.0, 0.0), safe.pressure_mpa
+
+
+def session_device(config: SessionConfig, *, realtime: bool = True,
+                   start: Literal["rest", "vented", "reference"] = "rest",
                    params: OrthosisParams | None = None) -> Device:
     """The device a session request names, built by the factory (controller.devices.make_device).
 
-    ``start`` (simulator only): ``rest``, hanging at rest with the regulators vented, as a real leg
-    starts (the session then approaches the trajectory); ``reference``, at the reference's first
-    state with the regulators settled (the command line's policy). Raises SessionError (one line)
+    ``start`` (simulator only): ``rest``, hanging at rest, the regulators holding it (the session
+    then approaches the trajectory; :func:`rest_start`); ``vented``, hanging at rest with the
+    regulators vented; ``reference``, at the reference's first state with the regulators settled
+    (the command line's policy). Raises SessionError (one line)
     for a request that cannot be built, e.g. ``hardware`` today.
     """
     prep = prepare(config, params)
     state = pressure = None
     if start == "reference":
         state, pressure = reference_start(prep)
-    elif start != "rest":
-        raise SessionError(f"start must be 'rest' or 'reference', got {start!r}")
+    elif start == "rest":
+        state, pressure = rest_start(prep)
+    elif start != "vented":
+        raise SessionError(f"start must be 'rest', 'vented' or 'reference', got {start!r}")
     try:
         return make_device(config.device, prep.params, 1.0 / prep.rate_hz, effects=prep.effects, seed=config.seed,
                            realtime=realtime, initial_state=state, initial_pressure_mpa=pressure)
