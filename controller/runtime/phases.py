@@ -110,6 +110,27 @@ class JointPath(NamedTuple):
         return max(q.extremes()[2] for q in (self.hip, self.knee))
 
 
+class StagedPath(NamedTuple):
+    """A rest-to-rest move to a staging posture, then a run-up from rest there to the end state."""
+
+    stage: JointPath
+    run_up: JointPath
+
+    @property
+    def duration_s(self) -> float:
+        return self.stage.duration_s + self.run_up.duration_s
+
+    def sample(self, t_s: float) -> RefSample:
+        d = self.stage.duration_s
+        return self.stage.sample(t_s) if t_s < d else self.run_up.sample(t_s - d)
+
+    def leaves(self, rom_rad, margin_rad: float = 0.0) -> float:
+        return max(self.stage.leaves(rom_rad, margin_rad), self.run_up.leaves(rom_rad, margin_rad))
+
+    def peak_speed_rad_s(self) -> float:
+        return max(self.stage.peak_speed_rad_s(), self.run_up.peak_speed_rad_s())
+
+
 def _whole_periods(duration_s: float, period_s: float) -> float:
     return math.ceil(duration_s / period_s - 1e-9) * period_s
 
@@ -129,8 +150,9 @@ def plan_approach(
     within ``max_speed_rad_s`` (or the end speed, if that is higher) and stays in the range of
     motion. A fast first state close to a limit (the paper's knee sine starts at 0.4 rad with
     1.26 rad/s, the leg rests at the 0 rad limit) has no such quintic of 1 s or more: the path
-    is then the longest shorter quintic that stays inside, after a hold at rest that makes the
-    whole >= ``min_s``. Raises TrajectoryError when no path does.
+    is then a rest-to-rest move to a staging posture a run-up before the first state, and the
+    longest run-up quintic (shorter than ``min_s``) from there that stays inside; the whole lasts
+    >= ``min_s``. Raises TrajectoryError when no path does.
     """
     if not (math.isfinite(min_s) and min_s >= 1.0):
         raise TrajectoryError(f"an approach lasts at least 1 s, got {min_s}")
@@ -148,10 +170,18 @@ def plan_approach(
         if best is None or out < best[0]:
             best = (out, path)
         duration *= 1.1
-    n_min = int(round(_whole_periods(min_s, period_s) / period_s))
+    # A fast first state near a limit: stage at rest a run-up's length before it (inside the
+    # range of motion), then run up to it in less than min_s; the whole lasts >= min_s.
+    lims = rom_rad or ((-math.inf, math.inf),) * 2
     for frac in np.arange(0.95, 0.05, -0.05):
-        n = max(2, int(round(n_min * frac)))
-        path = JointPath.between(rest, first, n * period_s, hold_s=(n_min - n) * period_s)
+        t2 = _whole_periods(frac * min_s, period_s)
+        stage_q = []
+        for p1, v1, (lo, hi) in ((first.hip_rad, first.hip_rad_s, lims[0]), (first.knee_rad, first.knee_rad_s, lims[1])):
+            stage_q.append(min(max(p1 - 0.5 * v1 * t2, lo), hi))
+        staged = RefSample(stage_q[0], stage_q[1], 0.0, 0.0, 0.0, 0.0)
+        move = max(abs(staged.hip_rad - rest.hip_rad), abs(staged.knee_rad - rest.knee_rad))
+        t1 = _whole_periods(max(min_s - t2, 1.875 * move / max_speed_rad_s, 2 * period_s), period_s)
+        path = StagedPath(JointPath.between(rest, staged, t1), JointPath.between(staged, first, t2))
         if path.leaves(rom_rad, rom_margin_rad) <= 0.0 and path.peak_speed_rad_s() <= speed_limit:
             return path
     raise TrajectoryError(
@@ -196,7 +226,7 @@ class SessionReference(Trajectory):
 
     kind = "session"
 
-    def __init__(self, trajectory: Trajectory, approach: JointPath | None = None) -> None:
+    def __init__(self, trajectory: Trajectory, approach: JointPath | StagedPath | None = None) -> None:
         self.trajectory = trajectory
         self.approach = approach
         self.approach_s = approach.duration_s if approach is not None else 0.0
