@@ -27,7 +27,7 @@ from controller.interface.device import Measurement
 from controller.model.orthosis import OrthosisModel
 from controller.model.params import default_params
 from controller.sim.plant import BatchPlant, Plant, PlantModel
-from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
+from controller.runtime.session import SessionConfig, TrajectorySpec, run_session, session_device
 from controller.control.trajectories import SineTrajectory
 
 AIRGAIT = [sys.executable, "-m", "app.cli"]
@@ -96,7 +96,7 @@ def paced(out: Path) -> dict[int, dict]:
         cfg = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=0.5), duration_s=5.0,
                             rate_hz=rate, name=f"paced{rate}")
         t0 = time.perf_counter()
-        r = run_session(cfg, out, paced=True)
+        r = run_session(cfg, out, device=session_device(cfg, realtime=True, start="reference"))
         res[rate] = {**r.loop.pacer, "wall_s": time.perf_counter() - t0, "ended": r.loop.ended}
     return res
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from controller.control.metrics import delay_s, time_to_reach_s, tracking_metrics
+from controller.control.trajectories import SquareTrajectory
 
 DT = 0.005
 
@@ -67,3 +68,81 @@ def test_path_deviation_ignores_timing_but_not_shape(params):
     assert np.sqrt(np.mean(np.sum((late - ref) ** 2, axis=1))) > 0.02  # time-aligned error is large
     shifted = ref + np.array([0.0, 0.01])  # the whole path 10 mm higher
     assert 0.003 < path_deviation_m(ref, shifted) <= 0.01 + 1e-12
+
+
+# ------------------------------------------------------------------ streaming = whole-run
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from controller.control.metrics import StreamingMetrics, StreamingTimeToReach  # noqa: E402
+
+
+def _fields_agree(a, b):
+    for key, x in a.as_dict().items():
+        y = b.as_dict()[key]
+        if isinstance(x, float) and math.isnan(x):
+            assert math.isnan(y), key
+        else:
+            assert y == pytest.approx(x, rel=1e-9, abs=1e-12), key
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(1, 3000), block=st.sampled_from([7, 64, 1000, 4096]), lag_s=st.floats(0.0, 0.3),
+       f=st.floats(0.2, 3.0), max_lag_s=st.sampled_from([0.05, 0.5, 2.5]), settle_s=st.sampled_from([0.0, 1.0]),
+       noise=st.floats(0.0, 0.05), seed=st.integers(0, 1000), flat=st.booleans())
+def test_streaming_metrics_equal_the_whole_run_metrics(params, n, block, lag_s, f, max_lag_s, settle_s, noise, seed,
+                                                       flat):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    amp = 0.0 if flat else 0.4
+    hip_ref, knee_ref = 1.57 + amp * np.sin(2 * np.pi * f * t), 0.4 + amp * np.cos(2 * np.pi * f * t)
+    hip = 1.57 + amp * np.sin(2 * np.pi * f * (t - lag_s)) + rng.normal(0, noise, n)
+    knee = 0.4 + amp * np.cos(2 * np.pi * f * (t - lag_s)) + rng.normal(0, noise, n)
+    sat = (rng.random(n) < 0.1) * 4
+    period = int(round(1.0 / f / DT))
+    whole = tracking_metrics(t, hip_ref, knee_ref, hip, knee, params.links, sat, settle_s=settle_s,
+                             max_lag_s=max_lag_s, period_samples=period) if n >= 4 else None
+    stream = StreamingMetrics(params.links, DT, max_lag_s, settle_s=settle_s, period_samples=period, block=block)
+    for row in zip(t, hip_ref, knee_ref, hip, knee, sat):
+        stream.append(*row)
+    got = stream.result()
+    if whole is None:
+        assert got is None
+        return
+    _fields_agree(whole, got)
+
+
+def test_streaming_metrics_memory_does_not_grow_with_the_run(params):
+    import tracemalloc
+
+    peaks = []
+    for seconds in (40, 160):
+        t = np.arange(int(seconds / DT)) * DT
+        ref = 1.57 + 0.4 * np.sin(np.pi * t)
+        rows = list(zip(t.tolist(), ref.tolist(), ref.tolist(), (ref + 0.01).tolist(), ref.tolist(), [0] * len(t)))
+        stream = StreamingMetrics(params.links, DT, 1.0, period_samples=400)
+        tracemalloc.start()
+        for row in rows:
+            stream.append(*row)
+        stream.result()
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    # Four times the run, the same peak (the block buffer and one period of reference path).
+    assert peaks[1] < 1.2 * peaks[0] + 100_000, peaks
+
+
+def test_streaming_time_to_reach_equals_the_whole_run(params):
+    traj = SquareTrajectory(0.5)
+    t = np.arange(0, 9.0, DT)
+    ref = traj.sample_array(t)
+    meas = np.interp(t - 0.07, t, ref.hip_rad, left=ref.hip_rad[0])
+    starts = traj.transition_times_s(float(t[-1]))
+    starts = starts[starts >= 1.0]
+    hold = 0.5 * traj.period_s - traj.transition_s
+    whole = time_to_reach_s(t, ref.hip_rad, meas, starts, traj.transition_s, hold)
+    stream = StreamingTimeToReach(traj.transition_times_s(9.0), traj.transition_s, hold, DT, settle_s=1.0)
+    for row in zip(t, ref.hip_rad, ref.knee_rad, meas, ref.knee_rad):
+        stream.append(*row)
+    got = stream.finish()["hip"]
+    assert len(got) == len(whole) >= 6
+    np.testing.assert_allclose(got, whole, rtol=0, atol=1e-12)
