@@ -1,6 +1,6 @@
 """Memory of a session against its length (issue 7, class 7: bounded memory).
 
-    python benchmarks/bench_memory.py [--quick] [--git-ref REV]
+    python benchmarks/bench_memory.py [--quick] [--traced]
 
 Runs simulated sessions of 60 s and 600 s (``--quick``: 30 s and 120 s), each in a fresh process
 (batch, the command line's simulator), and reports the peak resident set size of each process
@@ -25,31 +25,35 @@ cfg = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=0.5), du
 warm = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=0.5), duration_s=1.0, name="warm")
 out = tempfile.mkdtemp()
 run_session(warm, out)  # imports, caches, code generation: not the session's own growth
-tracemalloc.start()
-base = tracemalloc.get_traced_memory()[0]
+traced = sys.argv[2] == "1"
+if traced:
+    tracemalloc.start()
+    base = tracemalloc.get_traced_memory()[0]
 run_session(cfg, out)
-peak = tracemalloc.get_traced_memory()[1] - base
-tracemalloc.stop()
+peak = tracemalloc.get_traced_memory()[1] - base if traced else None
 print(json.dumps({"seconds": seconds, "traced_peak_b": peak,
                   "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 """
 
 
-def measure(seconds: float) -> dict:
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(seconds)], capture_output=True, text=True, check=True)
+def measure(seconds: float, traced: bool) -> dict:
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(seconds), "1" if traced else "0"], capture_output=True,
+                          text=True, check=True)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
     quick = "--quick" in sys.argv
+    traced = "--traced" in sys.argv  # tracemalloc as well (slows the session several times)
     short, long = (30.0, 120.0) if quick else (60.0, 600.0)
-    a, b = measure(short), measure(long)
-    for r in (a, b):
-        print(f"{r['seconds']:5.0f} s session: peak RSS {r['maxrss_kb'] / 1024:6.1f} MB, "
-              f"peak traced allocations during the session {r['traced_peak_b'] / 1024:8.1f} KB")
+    a, b = measure(short, traced), measure(long, traced)
     span = b["seconds"] - a["seconds"]
-    print(f"growth: RSS {(b['maxrss_kb'] - a['maxrss_kb']) / span:+.2f} KB per simulated second, "
-          f"traced {(b['traced_peak_b'] - a['traced_peak_b']) / 1024 / span:+.3f} KB per simulated second")
+    for r in (a, b):
+        extra = f", peak traced allocations {r['traced_peak_b'] / 1024:8.1f} KB" if traced else ""
+        print(f"{r['seconds']:5.0f} s session: peak RSS {r['maxrss_kb'] / 1024:6.1f} MB{extra}")
+    print(f"growth: RSS {(b['maxrss_kb'] - a['maxrss_kb']) / span:+.2f} KB per simulated second")
+    if traced:
+        print(f"growth: traced {(b['traced_peak_b'] - a['traced_peak_b']) / 1024 / span:+.3f} KB per simulated second")
 
 
 if __name__ == "__main__":

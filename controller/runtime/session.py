@@ -1,10 +1,12 @@
-"""A session from a validated request: trajectory, controller, device, loop, log, metrics.
+"""A session from a validated request: trajectory, controller, device, phases, loop, log, metrics.
 
 :class:`SessionConfig` is everything needed to run one session, as data (pydantic): the CLI builds
-it from flags, the dashboard will build it from a browser form, and it pickles, so a paced
-session can run in its own process. :func:`run_session` runs it on the simulator, as fast as
-possible (batch) or paced in real time, and writes ``<out>/<session_id>/log.csv`` and
-``meta.json`` (docs/formats.md).
+it from flags, the session server from a request body, and it pickles, so a real-time session can
+run in its own process. :func:`run_session` runs it on a device (built by
+controller.devices.make_device or :func:`session_device`; default: the command line's batch
+simulator started at the reference) and writes ``<out>/<session_id>/log.csv`` and ``meta.json``
+(docs/formats.md, docs/runtime.md). Metrics are computed as the run goes: memory does not grow
+with the session's length.
 """
 
 from __future__ import annotations
