@@ -52,16 +52,20 @@ def _vented(device) -> bool:
 # ------------------------------------------------------------------ a second implementation
 class ThreadedPlantDevice(Device):
     """The plant in another thread, stepped by the wall clock; measurements stamped on the host's
-    monotonic clock with their age. ``stall_at_s``: the thread stops sampling then (a hung link)."""
+    monotonic clock with their age. ``stall_after_reads``: the thread stops sampling after that many
+    reads (a hung link); ``lose_link_at_s``: reads fail from then on (device time)."""
 
     kind = "simulator"
     realtime = True
     clock = "monotonic"
 
-    def __init__(self, params, control_period_s, seed=0, stall_at_s=None, lose_link_at_s=None, pressure_mpa=None):
+    def __init__(self, params, control_period_s, seed=0, stall_after_reads=None, lose_link_at_s=None,
+                 pressure_mpa=None):
         self.plant = Plant(PlantModel.build(params), control_period_s, seed=seed)
         self.pressure_mpa = pressure_mpa
-        self.stall_at_s, self.lose_link_at_s = stall_at_s, lose_link_at_s
+        self.stall_after_reads, self.lose_link_at_s = stall_after_reads, lose_link_at_s
+        self.reads = 0
+        self._stalled = threading.Event()
         self._lock = threading.Lock()
         self._halt = threading.Event()
         self._thread = None
@@ -75,7 +79,7 @@ class ThreadedPlantDevice(Device):
     def _run(self):
         while not self._halt.is_set():
             now = time.monotonic() - self._t0
-            if self.stall_at_s is not None and now >= self.stall_at_s:
+            if self._stalled.is_set():
                 time.sleep(0.001)
                 continue
             with self._lock:
@@ -104,6 +108,9 @@ class ThreadedPlantDevice(Device):
         now = time.monotonic() - self._t0
         if self.lose_link_at_s is not None and now >= self.lose_link_at_s:
             raise LinkLost("no answer from the device thread")
+        self.reads += 1
+        if self.stall_after_reads is not None and self.reads >= self.stall_after_reads:
+            self._stalled.set()
         with self._lock:
             stamp, hip, knee, p = self._latest
         return Measurement(stamp, hip, knee, p, age_s=max(0.0, now - stamp))
@@ -152,14 +159,15 @@ def test_the_threaded_device_runs_a_session_with_approach_run_and_retreat_by_the
 def test_a_stalled_device_thread_is_a_stale_measurement_fault_and_the_session_aborts_vented(params, tmp_path):
     config = SessionConfig(trajectory=SINE, duration_s=5.0, approach=False, max_measurement_age_s=0.1,
                            tracking_error_limit_rad=None, stuck_sensor_s=None, name="stale")
-    device = ThreadedPlantDevice(params, 1 / 200, stall_at_s=0.3)
+    device = ThreadedPlantDevice(params, 1 / 200, stall_after_reads=40)
     result = run_session(config, tmp_path, device=device)
     meta = json.loads((tmp_path / "stale" / "meta.json").read_text())
     assert meta["ended"] == "aborted" and meta["fault"] == "stale_measurement"
     assert "ms old" in meta["reason"] and "limit 100.0 ms" in meta["reason"]
     log = read_log(tmp_path / "stale")
-    # Rows up to the fault (the device's clock started when it was opened, before the loop).
-    assert 0.0 < log.time_s[-1] < 5.0 and len(log) == meta["periods"]
+    # Rows up to the fault: at least the periods before the stall (one read went to the
+    # session's start-up), and the session did not run on with stale data.
+    assert 38 <= len(log) == meta["periods"] and log.time_s[-1] < 2.0
     assert device.commands[-1] == ZEROS and _vented(device)
     assert result.loop.fault == "stale_measurement"
 

@@ -197,6 +197,9 @@ class Supervision:
     stuck_motion_rad: float = 0.05
 
 
+_ANY_RANGE = ((-math.inf, math.inf), (-math.inf, math.inf))
+
+
 class _Supervisor:
     def __init__(self, limits: Supervision, device: Device) -> None:
         self.limits = limits
@@ -206,15 +209,23 @@ class _Supervisor:
         self._stuck: list[tuple[float, float, float] | None] = [None, None]  # (value, since, ref then)
 
     def measurement(self, t: float, meas: Measurement) -> Measurement:
-        """Check a raw measurement; return it stamped on the session clock."""
+        """Check a raw measurement; return it stamped on the session clock. The common case is
+        a few comparisons; a bad measurement takes check_measurement's path to its typed fault."""
+        age = meas.age_s
         if self.session_clock:
-            age = t - meas.time_s
-            if age > meas.age_s + 1e-9:
-                meas = meas._replace(age_s=age)
-            check_measurement(meas, self.limits.max_measurement_age_s, self.range)
-            return meas
-        check_measurement(meas, self.limits.max_measurement_age_s, self.range)
-        return meas._replace(time_s=t - meas.age_s)
+            behind = t - meas.time_s
+            if behind > age + 1e-9:
+                meas = meas._replace(age_s=behind)
+                age = behind
+        limit = self.limits.max_measurement_age_s
+        (lo1, hi1), (lo2, hi2) = self.range or _ANY_RANGE
+        try:
+            fine = (limit is None or age <= limit) and lo1 <= meas.hip_rad <= hi1 and lo2 <= meas.knee_rad <= hi2
+        except TypeError:
+            fine = False
+        if not fine:  # NaN compares false: every bad case lands here
+            check_measurement(meas, limit, self.range)
+        return meas if self.session_clock else meas._replace(time_s=t - age)
 
     def tracking(self, t: float, ref: RefSample, meas: Measurement) -> str | None:
         lim = self.limits
