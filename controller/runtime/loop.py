@@ -205,6 +205,9 @@ class _Supervisor:
         self.limits = limits
         self.range = device.sensor_range_rad
         self.session_clock = getattr(device, "clock", "session") == "session"
+        (self._lo1, self._hi1), (self._lo2, self._hi2) = self.range or _ANY_RANGE
+        self._limit = limits.max_measurement_age_s
+        self._check_tracking = limits.tracking_error_rad is not None or limits.stuck_s is not None
         self._over_since: list[float | None] = [None, None]
         self._stuck: list[tuple[float, float, float] | None] = [None, None]  # (value, since, ref then)
 
@@ -217,10 +220,10 @@ class _Supervisor:
             if behind > age + 1e-9:
                 meas = meas._replace(age_s=behind)
                 age = behind
-        limit = self.limits.max_measurement_age_s
-        (lo1, hi1), (lo2, hi2) = self.range or _ANY_RANGE
+        limit = self._limit
         try:
-            fine = (limit is None or age <= limit) and lo1 <= meas.hip_rad <= hi1 and lo2 <= meas.knee_rad <= hi2
+            fine = ((limit is None or age <= limit) and self._lo1 <= meas.hip_rad <= self._hi1
+                    and self._lo2 <= meas.knee_rad <= self._hi2)
         except TypeError:
             fine = False
         if not fine:  # NaN compares false: every bad case lands here
@@ -228,6 +231,8 @@ class _Supervisor:
         return meas if self.session_clock else meas._replace(time_s=t - age)
 
     def tracking(self, t: float, ref: RefSample, meas: Measurement) -> str | None:
+        if not self._check_tracking:
+            return None
         lim = self.limits
         for j, (r, m) in enumerate(((ref.hip_rad, meas.hip_rad), (ref.knee_rad, meas.knee_rad))):
             if lim.stuck_s is not None:
@@ -356,6 +361,9 @@ class ControlLoop:
         ctrl.reset()
         pacer.start()
         k = 0
+        phase_start: float | None = None  # time of the current phase's first sample
+        phase_from = 0  # its sample number (1-based)
+        t_sample = 0.0  # time of the last sample produced
         try:
             while True:
                 if stop is not None and stop.is_set():
@@ -373,6 +381,9 @@ class ControlLoop:
                     break
                 now_phase = "retreat" if retreat_end >= 0 else ("approach" if k < n_approach else "run")
                 if now_phase != phase:
+                    if phase_start is not None:
+                        phases[phase] = {"start_s": phase_start, "end_s": t_sample, "samples": done - phase_from + 1}
+                        phase_start = None
                     if paced:
                         c0 = time.perf_counter()
                         gc.collect()
@@ -393,12 +404,9 @@ class ControlLoop:
                     row = log_row(sample)
                     log_append(row if with_phase else row[:-1])
                 done += 1
-                span = phases.get(phase)
-                if span is None:
-                    phases[phase] = {"start_s": t, "end_s": t, "samples": 1}
-                else:
-                    span["end_s"] = t
-                    span["samples"] += 1
+                t_sample = t
+                if phase_start is None:
+                    phase_start, phase_from = t, done
                 if observer is not None:
                     observer(sample)
                 if verdict.stop:
@@ -420,6 +428,8 @@ class ControlLoop:
         except Exception as error:  # a failing controller or device must vent, then report
             ended, reason, fault = "aborted", f"{type(error).__name__}: {error}", "exception"
         finally:
+            if phase_start is not None:  # the phase the loop ended in
+                phases[phase] = {"start_s": phase_start, "end_s": t_sample, "samples": done - phase_from + 1}
             safety.vent(reason or "session ended")
             try:
                 device.command(VENTED)
