@@ -469,3 +469,17 @@ def test_the_threaded_writer_flushes_at_least_every_50_ms(tmp_path):
     assert FLUSH_INTERVAL_S <= 0.05
     with pytest.raises(ValueError):
         LogWriter(tmp_path / "log.csv", threaded=True, flush_interval_s=0.25)
+
+
+def test_real_time_scheduling_is_asked_for_and_meta_says_whether_it_was_granted(tmp_path):
+    import os
+
+    config = SessionConfig(trajectory=SINE, duration_s=0.1, realtime_priority=10, name="fifo")
+    before = os.sched_getscheduler(0)
+    result = run_session(config, tmp_path, device=session_device(config, realtime=True, start="reference"))
+    sched = result.meta["scheduling"]
+    assert sched["requested"] is True
+    assert sched["granted"] == (sched["error"] is None)
+    assert os.sched_getscheduler(0) == before  # restored after the session
+    batch = run_session(config.model_copy(update={"name": "batch"}), tmp_path)
+    assert batch.meta["scheduling"]["requested"] is False  # a batch run asks for nothing

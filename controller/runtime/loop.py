@@ -178,6 +178,34 @@ def pacer_for(device: Device, rate_hz: float) -> FastPacer | RealTimePacer:
     return RealTimePacer(1.0 / rate_hz) if getattr(device, "realtime", False) else FastPacer()
 
 
+def realtime_scheduling(priority: int | None):
+    """Ask for SCHED_FIFO at ``priority`` for the calling thread (the loop's), where the system
+    permits it. Returns (what to record in meta.json, a function that restores the old policy)."""
+    import os
+
+    info = {"requested": priority is not None, "granted": False, "policy": "default", "error": None}
+    if priority is None:
+        return info, lambda: None
+    if not hasattr(os, "sched_setscheduler"):
+        info["error"] = "this system has no sched_setscheduler"
+        return info, lambda: None
+    try:
+        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, ValueError) as error:
+        info["error"] = f"{type(error).__name__}: {error}"
+        return info, lambda: None
+    info.update(granted=True, policy="SCHED_FIFO", priority=int(priority))
+
+    def restore() -> None:
+        try:
+            os.sched_setscheduler(0, old_policy, old_param)
+        except OSError:
+            pass
+
+    return info, restore
+
+
 # ------------------------------------------------------------------ supervision
 @dataclass
 class Supervision:

@@ -102,6 +102,7 @@ class SessionMeta(_Open):
     safety_clips: int | None = None
     phases: dict[str, PhaseSpan] | None = None
     gc: dict[str, Any] | None = None
+    scheduling: dict[str, Any] | None = None  # real-time scheduling asked for, granted or why not
     metrics: MetricsInfo | None = None
     extra_metrics: dict[str, Any] | None = None
 

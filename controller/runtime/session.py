@@ -29,7 +29,7 @@ from controller.interface.device import Device, DeviceError, DeviceFault, Measur
 from controller.sim.effects import Effect, EffectError, parse_effects
 from controller.control.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
 from controller.runtime.logs import LogWriter, write_meta
-from controller.runtime.loop import ControlLoop, LoopResult, LoopSample, StopSignal, Supervision
+from controller.runtime.loop import ControlLoop, LoopResult, LoopSample, StopSignal, Supervision, realtime_scheduling
 from controller.runtime.meta import SessionMeta
 from controller.runtime.phases import (
     DEFAULT_APPROACH_MIN_S, DEFAULT_APPROACH_SPEED_RAD_S, MAX_RETREAT_S, SessionReference, plan_approach,
@@ -111,6 +111,8 @@ class SessionConfig(BaseModel):
                                                 description="an older measurement is a device fault")
     stuck_sensor_s: float | None = Field(default=0.5, gt=0.0, le=60.0,
                                          description="a reading unchanged this long while its reference moves")
+    realtime_priority: int | None = Field(default=None, ge=1, le=99,
+                                          description="real-time devices: ask for SCHED_FIFO at this priority")
 
     @field_validator("effects")
     @classmethod
@@ -384,6 +386,8 @@ def run_session(
     loop = ControlLoop(device, controller, reference, SafetyLayer(prep.params), rate, config.duration_s,
                        log=log, observer=observe, stop=stop, soft_stop=soft_stop, retreat=config.retreat,
                        retreat_s=config.retreat_s, supervision=supervision, rom_rad=prep.params.joints.rom_rad)
+    realtime = bool(getattr(device, "realtime", False))
+    scheduling, restore = realtime_scheduling(config.realtime_priority if realtime else None)
     try:
         if early is None:
             result = loop.run()
@@ -391,6 +395,7 @@ def run_session(
             device.vent()
             result = early
     finally:
+        restore()
         device.close()
         log.close()
     metrics, extra = recorder.results()
@@ -405,6 +410,7 @@ def run_session(
         safety_clips=result.safety_clips,
         phases=result.phases,
         gc=result.gc,
+        scheduling=scheduling,
         metrics=metrics.as_dict() if metrics else None,
         **({"extra_metrics": extra} if extra else {}),
     )
