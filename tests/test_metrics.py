@@ -146,3 +146,26 @@ def test_streaming_time_to_reach_equals_the_whole_run(params):
     got = stream.finish()["hip"]
     assert len(got) == len(whole) >= 6
     np.testing.assert_allclose(got, whole, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(4, 300), seed=st.integers(0, 10_000), max_lag_s=st.sampled_from([None, 0.02, 0.2]))
+def test_delay_by_fft_equals_the_correlation_summed_lag_by_lag(n, seed, max_lag_s):
+    # An independent form: the normalized correlation of the overlap, summed in plain Python.
+    rng = np.random.default_rng(seed)
+    ref = np.cumsum(rng.normal(size=n))
+    meas = np.roll(ref, int(rng.integers(0, 5))) + rng.normal(0, 0.3, n)
+    r, m = ref - ref.mean(), meas - meas.mean()
+    max_lag = int(min(n // 4, round((max_lag_s if max_lag_s is not None else n * DT / 4) / DT)))
+    corr = []
+    for lag in range(-max_lag, max_lag + 1):
+        a, b = (r[: n - lag], m[lag:]) if lag >= 0 else (r[-lag:], m[: n + lag])
+        num = sum(float(x) * float(y) for x, y in zip(a, b))
+        den = math.sqrt(sum(float(x) ** 2 for x in a) * sum(float(y) ** 2 for y in b))
+        corr.append(num / den if den > 0 else -math.inf)
+    j = int(np.argmax(corr))
+    shift = 0.0
+    if 0 < j < len(corr) - 1 and corr[j - 1] - 2 * corr[j] + corr[j + 1] < 0:
+        shift = 0.5 * (corr[j - 1] - corr[j + 1]) / (corr[j - 1] - 2 * corr[j] + corr[j + 1])
+    expected = (j - max_lag + shift) * DT
+    assert delay_s(ref, meas, DT, max_lag_s) == pytest.approx(expected, abs=1e-9)

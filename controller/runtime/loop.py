@@ -445,8 +445,6 @@ class ControlLoop:
                     ended, reason, fault = "aborted", why, "tracking_error"
                     break
                 k += 1
-            else:  # pragma: no cover - the loop only leaves by break
-                pass
             if ended == "completed":
                 ended, reason = end_when_done
         except KeyboardInterrupt:
