@@ -386,13 +386,13 @@ class ControlLoop:
             path = reference.begin_retreat(k * period, period, self.retreat_s, self.rom_rad)
             return k + int(round(path.duration_s * self.rate_hz))
 
-        ctrl.reset()
-        pacer.start()
         k = 0
         phase_start: float | None = None  # time of the current phase's first sample
         phase_from = 0  # its sample number (1-based)
         t_sample = 0.0  # time of the last sample produced
         try:
+            ctrl.reset()
+            pacer.start()
             while True:
                 if stop is not None and stop.is_set():
                     ended, reason = "stopped", "stop requested"
