@@ -450,6 +450,8 @@ def test_session_meta_holds_the_fields_of_the_format(tmp_path, params):
     after = dt.datetime.now(dt.timezone.utc)
     meta = json.loads((result.folder / "meta.json").read_text(encoding="utf-8"))
     assert meta == json.loads(json.dumps(result.meta))
+    # the layout's version tag, first (readers check it before anything else)
+    assert next(iter(meta)) == "format" and meta["format"] == "airgait-session/1"
     # session id
     assert meta["session_id"] == result.session_id == result.folder.name
     # trajectory and its parameters

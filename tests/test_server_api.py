@@ -138,12 +138,15 @@ def test_session_lifecycle_live_stream_log_and_meta(client, sessions_dir, tmp_pa
     assert done["status"] == "completed", done
     assert done["metrics"]["rmse_hip_rad"] < 0.2
     timing = done["timing"]
-    assert timing["lateness"]["periods"] == 401 and "realtime" in timing["realtime"]
     log_text = client.get(f"/api/sessions/{sid}/log.csv").text
     (tmp_path / "log.csv").write_text(log_text)
     log = read_log(tmp_path / "log.csv")
-    assert len(log) == 401 and all(c in log.columns for c in REQUIRED_COLUMNS)
-    assert log.time_s[-1] == pytest.approx(2.0)
+    assert timing["lateness"]["periods"] == len(log) and "realtime" in timing["realtime"]
+    assert all(c in log.columns for c in REQUIRED_COLUMNS)
+    run = log.time_s[log.phase == "run"]
+    # 2 s at 200 Hz: 401 samples of the run phase, between the approach from rest and the retreat.
+    assert len(run) == 401 and run[-1] - run[0] == pytest.approx(2.0)
+    assert log.phase[0] == "approach" and log.phase[-1] == "retreat"
     meta = client.get(f"/api/sessions/{sid}/meta.json").json()
     assert meta["format"] == "airgait-session/1" and meta["ended"] == "completed" and meta["session_id"] == sid
     assert (sessions_dir / sid / "session.json").exists()
@@ -158,9 +161,7 @@ def test_approach_and_retreat_phases_are_logged(client, tmp_path):
     sid = r.json()["id"]
     wait_status(client, sid, ("completed", "stopped", "aborted"))
     header = client.get(f"/api/sessions/{sid}/log.csv").text.splitlines()[0].split(",")
-    if "phase" not in header:
-        pytest.skip("the runtime has no phase column yet (the device branch adds approach/retreat; the lead wires "
-                    "it into controller/runtime/worker.py:_start_loop at merge)")
+    assert "phase" in header
     (tmp_path / "log.csv").write_text(client.get(f"/api/sessions/{sid}/log.csv").text)
     import csv
 
@@ -179,6 +180,10 @@ def test_soft_and_emergency_stop(client):
     assert r.status_code == 200 and r.json()["stopped"] is True
     done = wait_status(client, sid, ("completed", "stopped", "aborted"))
     assert done["status"] == "stopped" and done["timing"]["stop"]["cause"] == "soft"
+    soft_log = client.get(f"/api/sessions/{sid}/log.csv").text.splitlines()
+    phase_i = soft_log[0].split(",").index("phase")
+    phases = [line.split(",")[phase_i] for line in soft_log[1:]]
+    assert phases[-1] == "retreat" and len([p for p in phases if p == "retreat"]) <= 2.0 * 200 + 1  # within 2 s
     assert client.post(f"/api/sessions/{sid}/stop").json()["stopped"] is False  # idempotent, not refused
     sid = client.post("/api/sessions", json={"duration_s": 30.0}).json()["id"]
     wait_status(client, sid, ("running",))

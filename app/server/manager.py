@@ -286,12 +286,10 @@ class SessionManager:
     def soft_stop(self, session_id: str) -> dict:
         cur = self.current
         if cur is not None and cur["id"] == session_id:
-            # TODO(merge): soft stop ramps the leg to rest (retreat) once the runtime has soft_stop;
-            # today the loop process treats it as the emergency stop (vents at once).
             self.loop.soft_stop()
             cur["stop_requested_monotonic_s"] = time.monotonic()
             return {"stopped": True, "session_id": session_id, "status": cur["status"],
-                    "detail": "stopping (today: vented at once; the ramp to rest comes with the runtime's soft stop)"}
+                    "detail": "stopping: the leg retreats to rest within 2 s, then every muscle vents"}
         row = self.store.get_session(session_id)
         if row is None:
             raise ApiError(404, f"no session '{session_id}'", None, "not_found")

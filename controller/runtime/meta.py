@@ -107,8 +107,9 @@ class SessionMeta(_Open):
     extra_metrics: dict[str, Any] | None = None
 
     def to_json_dict(self) -> dict:
-        """What meta.json holds (the keys set, non-finite numbers as null)."""
-        return json.loads(self.model_dump_json(exclude_unset=True))
+        """What meta.json holds: the format tag first, then the keys set (non-finite numbers as null)."""
+        data = json.loads(self.model_dump_json(exclude_unset=True))
+        return {"format": self.format, **{k: v for k, v in data.items() if k != "format"}}
 
 
 def read_meta(path: str | Path) -> SessionMeta:

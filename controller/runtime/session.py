@@ -241,16 +241,17 @@ def rest_start(prep: Prepared) -> tuple[tuple[float, float, float, float], tuple
 
 def session_device(config: SessionConfig, *, realtime: bool = True,
                    start: Literal["rest", "vented", "reference"] = "rest",
-                   params: OrthosisParams | None = None) -> Device:
+                   params: OrthosisParams | None = None, prepared: "Prepared | None" = None) -> Device:
     """The device a session request names, built by the factory (controller.devices.make_device).
 
     ``start`` (simulator only): ``rest``, hanging at rest, the regulators holding it (the session
     then approaches the trajectory; :func:`rest_start`); ``vented``, hanging at rest with the
     regulators vented; ``reference``, at the reference's first state with the regulators settled
     (the command line's policy). Raises SessionError (one line)
-    for a request that cannot be built, e.g. ``hardware`` today.
+    for a request that cannot be built, e.g. ``hardware`` today. ``prepared``: the session
+    already prepared (:func:`prepare`), to build and check it once.
     """
-    prep = prepare(config, params)
+    prep = prepared if prepared is not None else prepare(config, params)
     state = pressure = None
     if start == "reference":
         state, pressure = reference_start(prep)
@@ -313,6 +314,7 @@ def run_session(
     device: Device | None = None,
     params: OrthosisParams | None = None,
     overwrite: bool = False,
+    prepared: Prepared | None = None,
 ) -> SessionResult:
     """Prepare, run and log one session; returns when it has ended (vented) and its files are
     written: ``<out_dir>/<session_id>/log.csv`` and ``meta.json``.
@@ -323,8 +325,9 @@ def run_session(
     real-time one. ``stop``: vent at once; ``soft_stop``: retreat to rest, then vent (anything
     with ``is_set()``). ``observer(sample)``: every sample (with its phase), must not block.
     A session folder that already holds a log is refused unless ``overwrite``: nothing is lost.
+    ``prepared``: this config already prepared (:func:`prepare`: built and checked), not redone.
     """
-    prep = prepare(config, params)
+    prep = prepared if prepared is not None else prepare(config, params)
     rate, traj = prep.rate_hz, prep.trajectory
     period = 1.0 / rate
     at_reference = device is None

@@ -148,7 +148,9 @@ def _normal_priority() -> None:
 
 
 class _StopWatch:
-    """The loop's stop signal: the emergency or soft flag, or the server gone (checked every period)."""
+    """The loop's stop signals, read every period: ``is_set`` is the emergency stop (the emergency
+    flag, or the server gone: vent at once); :attr:`soft` is the soft stop (retreat to rest, then
+    vent)."""
 
     def __init__(self, flags, parent_pid: int, live: LiveState) -> None:
         self.flags = flags
@@ -163,8 +165,6 @@ class _StopWatch:
         flags = self.flags
         if flags[FLAG_STOP]:
             cause = "emergency"
-        elif flags[FLAG_SOFT]:
-            cause = "soft"
         elif os.getppid() != self.parent_pid:
             cause = "server_gone"
         else:
@@ -174,6 +174,30 @@ class _StopWatch:
         self.live.set("stop_seen_monotonic_s", self.seen_monotonic_s)
         return True
 
+    @property
+    def soft(self) -> "_SoftStop":
+        return _SoftStop(self)
+
+
+class _SoftStop:
+    """The soft-stop flag as a stop signal (the runtime then retreats to rest and vents)."""
+
+    def __init__(self, watch: _StopWatch) -> None:
+        self.watch = watch
+        self.seen = False
+
+    def is_set(self) -> bool:
+        if self.seen:
+            return True
+        if not self.watch.flags[FLAG_SOFT]:
+            return False
+        self.seen = True
+        if self.watch.cause is None:
+            self.watch.cause = "soft"
+            self.watch.seen_monotonic_s = time.monotonic()
+            self.watch.live.set("stop_seen_monotonic_s", self.watch.seen_monotonic_s)
+        return True
+
 
 def _vent_probe(device, on_vent: Callable[[], None]):
     """The device, with the instant of its first vent recorded (stop-to-vent is measured at the device)."""
@@ -181,6 +205,8 @@ def _vent_probe(device, on_vent: Callable[[], None]):
 
     class VentProbe(Device):
         kind = device.kind
+        realtime = device.realtime
+        clock = device.clock
 
         def open(self) -> None:
             device.open()
@@ -208,30 +234,19 @@ def _vent_probe(device, on_vent: Callable[[], None]):
 
 
 def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent):
-    """THE adapter to the runtime's session API (one function, so the lead can switch it at merge).
+    """The one call into the runtime's session API.
 
-    Today's API: ``run_session(config, out_dir, paced=True, stop=..., observer=..., params=..., device=...)``.
-    TODO(merge): with the device branch, build the device with
-    ``make_device("simulator", ..., realtime=True)`` (it starts hanging at rest; approach and
-    retreat phases come from the runtime), pass ``soft_stop=`` a signal that reads
-    ``flags[FLAG_SOFT]`` and keep ``stop`` for the emergency flag and the server-gone check.
-    UNTIL THEN THE SOFT STOP IS THE EMERGENCY STOP: ``_StopWatch`` fires on either flag, and the
-    loop vents at once (no ramp to rest).
+    The simulator stands in for the rig in real time and starts where a rig would: hanging at
+    rest (regulators holding it). The runtime approaches the trajectory's first state, runs, and
+    retreats to rest at the end or on a soft stop; the emergency stop and the server's death vent
+    at once.
     """
-    from controller.control.safety import SafetyLayer
-    from controller.devices.simulated import SimulatedDevice
-    from controller.interface.device import Measurement
-    from controller.runtime.session import prepare, run_session
+    from controller.runtime.session import prepare, run_session, session_device
 
-    # As run_session builds its default device today: the simulator at the reference's first state.
-    prep = prepare(config, params)
-    r0 = prep.trajectory.sample(0.0)
-    first = prep.controller.settled_pressure_mpa(r0, Measurement(0.0, r0.hip_rad, r0.knee_rad))
-    safe0 = SafetyLayer(prep.params).filter(0.0, (r0.hip_rad, r0.knee_rad), first)
-    device = SimulatedDevice(prep.params, 1.0 / prep.rate_hz, prep.effects, config.seed,
-                             initial_state=(r0.hip_rad, r0.knee_rad, r0.hip_rad_s, r0.knee_rad_s),
-                             initial_pressure_mpa=safe0.pressure_mpa)
-    return run_session(config, out_dir, paced=True, stop=stop, observer=observer, params=params,
+    config = config.model_copy(update={"retreat": True})
+    prep = prepare(config, params)  # built and checked once (the dry run is not free)
+    device = session_device(config, realtime=True, start="rest", prepared=prep)
+    return run_session(config, out_dir, stop=stop, soft_stop=stop.soft, observer=observer, prepared=prep,
                        device=_vent_probe(device, on_vent))
 
 
@@ -277,7 +292,10 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     # The smallest such offset is the loop's own compute time; lateness is measured above it.
     seen = array("d")
     best = [math.inf]
-    running_code = float(STATUS_CODES.index("running"))
+    # The session's status and phase code follow the sample's phase.
+    phase_status = {"approach": float(STATUS_CODES.index("approaching")), "run": float(STATUS_CODES.index("running")),
+                    "retreat": float(STATUS_CODES.index("retreating"))}
+    phase_codes = {name: float(i) for i, name in enumerate(PHASES)}
     set_ = live.set
     perf = time.perf_counter
     names = ("p_hip_flexor_mpa", "p_hip_extensor_mpa", "p_knee_flexor_mpa", "p_knee_extensor_mpa",
@@ -286,7 +304,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     i_time, i_href, i_kref, i_hip, i_knee = (_IDX[n] for n in ("time_s", "hip_ref_rad", "knee_ref_rad",
                                                                "hip_rad", "knee_rad"))
     i_p = [_IDX[n] for n in names]
-    i_late, i_periods, i_status = _IDX["lateness_s"], _IDX["periods"], _IDX["status_code"]
+    i_late, i_periods, i_status, i_phase = (_IDX[n] for n in ("lateness_s", "periods", "status_code", "phase_code"))
 
     realtime: dict = {}
 
@@ -307,7 +325,8 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
             values[i_p[k]] = p[k]
         values[i_late] = off - best[0]
         values[i_periods] += 1.0
-        values[i_status] = running_code
+        values[i_status] = phase_status.get(s.phase, phase_status["run"])
+        values[i_phase] = phase_codes.get(s.phase, 1.0)
         live.commit()
 
     def on_vent() -> None:
@@ -350,8 +369,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     elif stop.cause == "emergency":
         reason = "emergency stop (POST /api/stop): every muscle vented at once"
     elif stop.cause == "soft":
-        # TODO(merge): a real soft stop ramps to rest (retreat phase); until then it vents at once.
-        reason = "stop requested (POST /api/sessions/{id}/stop); vented at once: soft retreat not wired yet"
+        reason = "stop requested (POST /api/sessions/{id}/stop): retreated to rest, then vented"
     vented = values[_IDX["vented_monotonic_s"]]
     meta = dict(result.meta)
     meta.update(ended=ended, reason=reason, realtime=realtime, lateness=timing,
