@@ -151,17 +151,35 @@ def run_static(path: str | Path, pairs: Sequence[tuple[int, int]] = PAPER_DEGREE
 
 def params_text_for_fit(fit: SurfaceFit, data: files.BenchData, source: str, base_params_text: str | None = None) -> str:
     """A whole, validated parameter file: the base (default: the built-in orthosis) with the fit's
-    coefficients and the characterized ranges in its [pam] section."""
-    from controller.model.params import default_params_text, params_from_toml
+    coefficients and the characterized ranges in its [pam] section.
+
+    The characterized contraction range is the bench's, shrunk (in 0.5 % steps, at most to 80 %
+    of it) to where the fitted surface still describes a muscle that pulls harder with pressure,
+    as the parameter schema demands: near a muscle's largest contraction its force is close to
+    zero at every pressure and a low-degree fit may fall with pressure there. The note in the
+    file says when the range was shrunk. Anything else the schema refuses is refused here.
+    """
+    from controller.model.params import ParameterError, default_params_text, params_from_toml
 
     base = base_params_text if base_params_text is not None else default_params_text()
-    pressure_max, contraction_max = characterized_ranges(data)
-    text = files.params_text_with_pam(
-        base, model_coefficients(fit), pressure_max, contraction_max,
-        f"fitted by airgait characterize static from {source}: degree {fit.label}, RMSE {fit.rmse_n:.1f} N, "
-        f"{fit.n_points} points")
-    params_from_toml(text, f"the parameters fitted from {source}")  # refuse what the model would refuse
-    return text
+    pressure_max, bench_contraction_max = characterized_ranges(data)
+    contraction_max, first_error = bench_contraction_max, None
+    while True:
+        note = (f"fitted by airgait characterize static from {source}: degree {fit.label}, RMSE {fit.rmse_n:.1f} N, "
+                f"{fit.n_points} points")
+        if contraction_max < bench_contraction_max:
+            note += (f"; characterized contraction shrunk from {bench_contraction_max:.3f} to {contraction_max:.3f}, "
+                     "where the fit still rises with pressure")
+        text = files.params_text_with_pam(base, model_coefficients(fit), pressure_max, contraction_max, note)
+        try:
+            params_from_toml(text, f"the parameters fitted from {source}")  # refuse what the model would refuse
+            return text
+        except ParameterError as error:
+            if first_error is None:
+                first_error = error
+            if "does not rise with pressure" not in str(error) or contraction_max <= 0.8 * bench_contraction_max:
+                raise first_error from None
+            contraction_max = round(contraction_max - 0.005, 6)
 
 
 def write_params_file(target: str | Path, fit: SurfaceFit, data: files.BenchData, source: str,
