@@ -285,13 +285,13 @@ def run_session(
     prep = prepare(config, params)
     rate, traj = prep.rate_hz, prep.trajectory
     period = 1.0 / rate
-    at_reference = device is None
+    at_reference = device is None and config.device == "simulator"
+    if device is None and config.device != "simulator":
+        try:  # another rig, at its default address (controller.devices.make_device)
+            device = make_device(config.device, prep.params, period)
+        except DeviceError as error:
+            raise SessionError(str(error)) from None
     if device is None:
-        if config.device != "simulator":
-            try:
-                make_device(config.device, prep.params, period)
-            except DeviceError as error:
-                raise SessionError(str(error)) from None
         state, pressure = reference_start(prep)
         device = make_device("simulator", prep.params, period, effects=prep.effects, seed=config.seed,
                              initial_state=state, initial_pressure_mpa=pressure)
@@ -384,6 +384,7 @@ def run_session(
         phases=result.phases,
         gc=result.gc,
         metrics=metrics.as_dict() if metrics else None,
+        device=device.describe(),  # at the end: what the link did (round trips, loss) for a rig
         **({"extra_metrics": extra} if extra else {}),
     )
     meta = SessionMeta.model_validate({**meta.model_dump(exclude_unset=True), **updates})
