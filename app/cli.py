@@ -134,6 +134,7 @@ def _session_config(args: argparse.Namespace):
             trajectory=spec, controller=args.controller, lag_compensation=args.lag_compensation,
             base_force_n=args.base_force, rate_hz=args.rate, duration_s=args.duration, seed=args.seed,
             effects=args.effects or [], params_file=args.params, scale_to_fit=args.scale_to_fit, name=args.name,
+            device=getattr(args, "device", "simulator"),
         )
     except ValidationError as error:
         raise CliError(flatten_validation_error(error)[0]) from None
@@ -144,8 +145,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     config = _session_config(args)
     params = _params(args.params)
+    device = None
+    if config.device == "hardware":
+        from controller.devices import make_device
+        from controller.interface.device import DeviceError
+
+        if config.effects:
+            raise CliError("--effects belong to the rig: give them to `airgait emulator`, not to a hardware session")
+        try:
+            device = make_device("hardware", params, 1.0 / (config.rate_hz or params.control.rate_hz),
+                                 address=args.device_address, device_params=args.device_params)
+        except DeviceError as error:
+            raise CliError(str(error)) from None
+    elif args.device_address or args.device_params:
+        raise CliError("--device-address and --device-params need --device hardware")
     try:
-        result = run_session(config, args.out, params=params)
+        result = run_session(config, args.out, params=params, device=device)
     except SessionError as error:
         raise CliError(str(error)) from None
     m = result.metrics
@@ -157,6 +172,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"ankle     error RMSE {m.ankle_rmse_m * 1000:.1f} mm   max {m.ankle_max_m * 1000:.1f} mm   "
               f"deviation from the input path {m.ankle_path_deviation_m * 1000:.1f} mm")
         print(f"saturated {m.saturation_s:.2f} s ({100 * m.saturation_fraction:.1f} % of the time)")
+    link = result.meta.get("device", {}).get("link")
+    if link:
+        rtt = link["rtt_ms"]
+        rtt_text = f"{rtt['p50']:.2f} / {rtt['p99']:.2f} ms (p50 / p99)" if rtt["samples"] else "none measured"
+        loss = link["command_loss"]
+        print(f"link      {link['address']}: round trip {rtt_text}; states lost {100 * link['state_loss']:.1f} %, "
+              f"commands lost {'-' if loss is None else f'{100 * loss:.1f} %'}, {link['bad_datagrams']} bad datagrams")
+    pacer = result.meta.get("pacer") or {}
+    if pacer.get("p99_lateness_s") is not None and config.device != "simulator":
+        print(f"lateness  p50 {pacer['p50_lateness_s'] * 1000:.2f} ms   p99 {pacer['p99_lateness_s'] * 1000:.2f} ms   "
+              f"max {pacer['max_lateness_s'] * 1000:.2f} ms   ({pacer['overruns']} overruns)")
     reach = result.extra_metrics.get("time_to_reach_s")
     if reach:
         print(f"reach     {reach['mean'] * 1000:.0f} ms mean time to reach the input ({reach['unreached']} transitions missed)")
@@ -211,7 +237,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 # Commands that live in modules of their own: each module has ``register(sub, with_params)``,
 # which adds its sub-parser(s) and sets ``func``. Their imports at module level stay light (the
 # heavy ones go inside the handlers), so that ``airgait --help`` stays fast.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("app.emulator_cli",)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -259,6 +285,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale-to-fit", action="store_true", help="shrink an infeasible trajectory instead of refusing it")
     p.add_argument("--name", help="session folder name (default: time and kind)")
     p.add_argument("--out", required=True, metavar="DIR", help="sessions folder")
+    p.add_argument("--device", choices=("simulator", "hardware"), default="simulator",
+                   help="simulator (batch), or hardware: the rig's I/O module over UDP (or `airgait emulator`)")
+    p.add_argument("--device-address", metavar="HOST:PORT", help="hardware: the device's address "
+                   "(default: the device parameter file's)")
+    p.add_argument("--device-params", metavar="FILE", help="hardware: device parameter file (TOML); default: built-in")
     p.set_defaults(func=cmd_simulate)
 
     p = with_params(sub.add_parser("replay", help="replay a session's commands open loop on the simulator"))
