@@ -1,7 +1,7 @@
 """``airgait emulator``: the rig's I/O module emulated, on UDP, in real time (docs/protocol.md).
 
     airgait emulator [--host 127.0.0.1] [--port P] [--params FILE] [--device-params FILE]
-                     [--effects ...] [--seed N] [--record FILE] [--loss F] [--fault ...] [--duration S]
+                     [--effects ...] [--seed N] [--record FILE] [--loss F] [--fault ...] [--start HIP KNEE] [--duration S]
 
 It prints the address it bound (``--port 0``: a free port) and runs until Ctrl-C, SIGTERM or
 ``--duration``; then a one-line summary.
@@ -51,7 +51,8 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from None
     try:
         emu = Emulator(params, dp, effects, seed=args.seed, host=args.host, port=args.port, record=args.record,
-                       loss=args.loss, faults=faults)
+                       loss=args.loss, faults=faults,
+                       initial_state=(*args.start, 0.0, 0.0) if args.start else None)
     except OSError as error:
         raise CliError(f"cannot bind {args.host}:{args.port}: {error.strerror or error}") from None
     extras = [e.spec() for e in effects] + [f"fault {f.spec()}" for f in faults]
@@ -78,6 +79,8 @@ def cmd_emulator(args: argparse.Namespace) -> int:
 
 
 def register(sub, with_params) -> None:
+    from controller.model.facts import HANGING_POSTURE_RAD
+
     p = with_params(sub.add_parser("emulator", help="emulate the rig's I/O module on UDP (the simulator, in real time)",
                                    description="Run the simulator's plant in real time behind the rig's UDP protocol "
                                                "(docs/protocol.md), with its watchdog and reset."))
@@ -91,6 +94,8 @@ def register(sub, with_params) -> None:
     p.add_argument("--fault", nargs="+", metavar="FAULT",
                    help="faults to play, kind[:joint]@seconds after the first reset: stuck:hip@1.5, "
                         "out_of_range:knee@2, silence@1, supply@3")
+    p.add_argument("--start", nargs=2, type=float, metavar=("HIP", "KNEE"),
+                   help="where the leg is at power-up [rad], at rest (default: hanging, %.2f %.2f)" % HANGING_POSTURE_RAD)
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this long (default: run on)")
     p.set_defaults(func=cmd_emulator)
 

@@ -77,7 +77,8 @@ class HardwareDevice(Device):
         self.stuck_mpa = self.dp.supervision.stuck_command_mpa
         self._range = self.dp.sensor_range_rad
         self._sock: socket.socket | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # sending
+        self._rx_lock = threading.Lock()  # taking a state (the receiver thread, or read() draining)
         self._running = False
         self._thread: threading.Thread | None = None
         self._reset_state()
@@ -85,6 +86,7 @@ class HardwareDevice(Device):
     def _reset_state(self) -> None:
         self.session = 0
         self._seq = 0
+        self._reset_seq = 0  # the last reset sent: a vent the device reports before it is its past
         self._send_t = [(-1, 0.0)] * SEND_RING
         self._last_send = 0.0
         self._armed = False  # the loop has commanded: no more keep-alives
@@ -162,11 +164,21 @@ class HardwareDevice(Device):
         st, recv_t = latest
         age = now - recv_t
         if age > self.state_timeout_s:
+            # Perhaps this process was late, not the link: states waiting in the socket's buffer
+            # prove the device alive (the lateness is the pacer's to report).
+            self._drain()
+            latest = self._latest
+            st, recv_t = latest
+            now = time.monotonic()
+            age = now - recv_t
+        if age > self.state_timeout_s:
             self._raise(LinkLost(f"no valid state from {host}:{port} for {age * 1000:.0f} ms "
                                  f"(limit {self.state_timeout_s * 1000:.0f} ms)"), now)
         if st.faults:
             self._raise(DeviceReportedFault(f"the device reports: {', '.join(proto.fault_names(st.faults))}"), now)
-        if st.vented and not self._stopped:
+        # A vent the host did not ask for, once it has commanded (before, the first command resets;
+        # a state sampled before our last reset is the past).
+        if st.vented and self._armed and not self._stopped and not proto.seq_newer(self._reset_seq, st.echo_seq):
             why = ("its watchdog saw no valid command for "
                    f"{self.dp.link.command_timeout_s * 1000:.0f} ms" if st.status & proto.STATUS_WATCHDOG
                    else "a vent request" if st.status & proto.STATUS_VENT_REQUESTED else "no reset since power-up")
@@ -190,7 +202,13 @@ class HardwareDevice(Device):
         if bad:
             self.vent()
             raise DeviceError(f"set-points {tuple(pressure_mpa)!r} are not six numbers: vented")
-        self._armed = True
+        if not self._armed:
+            # The first command of the session: reset first (zeros), in case the device's watchdog
+            # tripped while the session was preparing (a long pause of this process, e.g. the
+            # collection before the loop). Nothing has been commanded yet, so this resumes nothing.
+            for _ in range(2):
+                self._send(proto.Command(0, self.session, 0, (0.0,) * 6, reset=True))
+            self._armed = True
         self._last_cmd = p
         for st in self._stuck:
             if st is not None:
@@ -227,12 +245,26 @@ class HardwareDevice(Device):
             now = time.monotonic()
             data = proto.encode_command(cmd._replace(seq=self._seq, time_us=int(now * 1e6)))
             self._send_t[self._seq % SEND_RING] = (self._seq, now)
+            if cmd.reset:
+                self._reset_seq = self._seq
             self._last_send = now
             try:
                 sock.send(data)
                 self.commands_sent += 1
             except OSError:  # e.g. nobody listening (ICMP port unreachable): the state side sees it
                 self.send_errors += 1
+
+    def _drain(self) -> None:
+        sock = self._sock
+        while sock is not None:
+            try:
+                data = sock.recv(2048, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError, socket.timeout):
+                return
+            except OSError:
+                return
+            with self._rx_lock:
+                self._on_datagram(data, time.monotonic())
 
     def _receive_loop(self) -> None:
         sock = self._sock
@@ -247,11 +279,14 @@ class HardwareDevice(Device):
             now = time.monotonic()
             if data is not None:
                 try:
-                    self._on_datagram(data, now)
+                    with self._rx_lock:
+                        self._on_datagram(data, now)
                 except Exception as error:  # never let a datagram kill the receiver
                     self._bad(f"internal: {type(error).__name__}")
             if not self._armed and not self._stopped and now - self._last_send >= KEEPALIVE_S:
-                self._send(proto.Command(0, self.session, 0, (0.0,) * 6, reset=not self._acked))
+                latest = self._latest
+                relatch = latest is not None and latest[0].vented
+                self._send(proto.Command(0, self.session, 0, (0.0,) * 6, reset=not self._acked or relatch))
 
     def _bad(self, why: str) -> None:
         self.bad_total += 1

@@ -1,0 +1,444 @@
+"""The hardware adapter and the emulator over real UDP sockets on loopback.
+
+Sessions run through the same ``run_session`` as on the simulator, with ``device=`` the adapter;
+the emulator runs in its own process (``airgait emulator``) where the test kills it, in a thread
+where the test needs to look inside it. Thresholds come from the protocol's rules (100 ms device
+watchdog, 50 ms host link timeout) and from what real-time delay explains, never from a run.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from controller.devices import make_device
+from controller.devices.device_params import load_device_params
+from controller.devices.emulator import Emulator, parse_emulator_fault
+from controller.interface import protocol as proto
+from controller.interface.device import DeviceError, DeviceFault, LinkLost
+from controller.model.facts import PAPER_SINE_RAD
+from controller.model.params import default_params
+from controller.runtime.logs import read_log
+from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
+
+ROOT = Path(__file__).resolve().parents[1]
+RATE_HZ = 200.0
+CLI = "import sys; from app.cli import main; sys.exit(main(sys.argv[1:]))"
+DP = load_device_params()
+LIMIT_MPA = min(default_params().pneumatics.pressure_max_mpa, DP.regulators.pressure_limit_mpa)
+
+
+def _config(name: str, duration_s: float = 3.0, frequency_hz: float = 0.2, **kw) -> SessionConfig:
+    # feedback + lag compensation: it approaches from the hanging leg (knee at its range-of-motion
+    # limit, 0 rad) with the least undershoot (8 mrad on the simulator; allocation 27 mrad, the
+    # paper's controller 30 mrad: aborted by the safety layer's 30 mrad tolerance).
+    return SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=frequency_hz), controller="feedback",
+                         lag_compensation=True, duration_s=duration_s, device=kw.pop("device", "hardware"),
+                         name=name, **kw)
+
+
+def _adapter(address: str):
+    return make_device("hardware", default_params(), 1.0 / RATE_HZ, address=address)
+
+
+@contextmanager
+def emulator_process(*extra: str):
+    """``airgait emulator --port 0 ...`` in its own process; yields (process, address)."""
+    proc = subprocess.Popen([sys.executable, "-c", CLI, "emulator", "--port", "0", *extra], cwd=str(ROOT),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"listening on (127\.0\.0\.1:\d+)", line)
+        assert m, f"emulator did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
+        yield proc, m.group(1)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+@contextmanager
+def emulator_thread(**kw):
+    emu = Emulator(default_params(), DP, port=0, **kw).start()
+    try:
+        yield emu
+    finally:
+        emu.stop()
+
+
+def _rmse_bound(rmse_sim: float, delay_s: float, amplitude_rad: float, frequency_hz: float) -> float:
+    """What an extra delay explains: a sine A sin(wt) followed delta late differs from itself by
+    A w delta |cos| (RMS A w delta / sqrt 2); plus 1 mrad for noise and the ADC."""
+    return rmse_sim + amplitude_rad * 2 * math.pi * frequency_hz * delay_s / math.sqrt(2) + 0.001
+
+
+# ------------------------------------------------------------------ sessions
+def test_session_through_adapter_and_emulator_tracks_like_the_simulator(tmp_path):
+    params = default_params()
+    sim = run_session(_config("sim", device="simulator"), tmp_path,
+                      device=make_device("simulator", params, 1.0 / RATE_HZ))  # batch, from rest, same approach
+    assert sim.loop.ended == "completed"
+    with emulator_process() as (proc, address):
+        hw = run_session(_config("hw"), tmp_path, device=_adapter(address))
+    assert hw.loop.ended == "completed", hw.loop.reason
+    assert hw.meta["device"]["kind"] == "hardware" and hw.meta["plan"]["approach_s"] > 0
+    link = hw.meta["device"]["link"]
+    pacer = hw.meta["pacer"]
+    # the extra delay the rig has: the measurement's age (up to a state period, plus the
+    # one-way trip) and the loop's lateness.
+    delay = DP.link.state_period_s + link["rtt_ms"]["p50"] / 1000 + pacer["p99_lateness_s"]
+    for j in ("hip", "knee"):
+        r_sim = getattr(sim.metrics, f"rmse_{j}_rad")
+        r_hw = getattr(hw.metrics, f"rmse_{j}_rad")
+        bound = _rmse_bound(r_sim, delay, PAPER_SINE_RAD[f"{j}_amplitude_rad"], 0.2)
+        assert r_hw <= bound, (j, r_hw, r_sim, bound, link, pacer)
+        assert r_hw >= 0.5 * r_sim  # same plant, same noise level: not better than the model's own
+    assert link["rtt_ms"]["samples"] > 100 and link["rtt_ms"]["p50"] < 10.0  # loopback
+    assert link["bad_datagrams"] == 0 and link["commands_rejected_by_device"] == 0
+    log = read_log(hw.folder / "log.csv")
+    assert len(log) == hw.loop.periods
+
+
+def test_five_percent_datagram_loss_completes_and_is_reported(tmp_path):
+    with emulator_process("--loss", "0.05", "--seed", "3") as (proc, address):
+        hw = run_session(_config("lossy", duration_s=2.5), tmp_path, device=_adapter(address))
+    assert hw.loop.ended == "completed", hw.loop.reason
+    link = hw.meta["device"]["link"]
+    # binomial: ~1700 states, ~700 commands at p = 0.05; 4 sigma either side
+    n_states = link["states_received"] + link["states_lost"]
+    sigma_s = math.sqrt(0.05 * 0.95 / n_states)
+    assert abs(link["state_loss"] - 0.05) < 4 * sigma_s, link
+    sigma_c = math.sqrt(0.05 * 0.95 / link["commands_sent"])
+    assert abs(link["command_loss"] - 0.05) < 4 * sigma_c, link
+    for key in ("p50_lateness_s", "p99_lateness_s", "max_lateness_s", "overruns"):
+        assert key in hw.meta["pacer"]
+
+
+@pytest.mark.parametrize("how", ["kill", "silence"])
+def test_emulator_gone_mid_session_aborts_within_100_ms_with_the_log_intact(tmp_path, how):
+    extra = ("--fault", "silence@2.0") if how == "silence" else ()
+    times: list[tuple[float, float]] = []  # (session time, monotonic) of each sample
+    with emulator_process(*extra) as (proc, address):
+        device = _adapter(address)
+        box = {}
+        runner = threading.Thread(target=lambda: box.update(r=run_session(
+            _config(how, duration_s=6.0), tmp_path, device=device,
+            observer=lambda s: times.append((s.time_s, time.monotonic())))))
+        runner.start()
+        if how == "kill":
+            while not times or times[-1][0] < 2.0:
+                time.sleep(0.005)
+            proc.send_signal(signal.SIGKILL)
+            gone = time.monotonic()
+        runner.join(timeout=20)
+    result = box["r"]
+    assert result.loop.ended == "aborted" and result.loop.fault == "link_lost", result.loop.reason
+    assert "link_lost" in result.meta["reason"] and result.meta["ended"] == "aborted"
+    if how == "silence":  # the device's last state: the last one the adapter took
+        gone = device.fault_time - device.link_state()["state_age_ms"] / 1000
+    assert device.fault_time - gone <= 0.100, device.fault_time - gone
+    log = read_log(result.folder / "log.csv")
+    assert len(log) == result.loop.periods == len(times)
+    assert times[-1][1] <= device.fault_time  # every sample before the fault is in the log
+    assert device.link_state()["stopped"]
+
+    # the process that ran it is fine: a new session on a new emulator completes
+    with emulator_process() as (proc, address):
+        again = run_session(_config(how + "-again", duration_s=0.5), tmp_path, device=_adapter(address))
+    assert again.loop.ended == "completed", again.loop.reason
+
+
+def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vented(tmp_path):
+    record = tmp_path / "emulator.csv"
+    with emulator_thread(record=record) as emu:
+        host = subprocess.Popen([sys.executable, "-c", CLI, "simulate", "--device", "hardware", "--device-address",
+                                 emu.address, "--controller", "feedback", "--lag-compensation", "--frequency",
+                                 "0.2", "--duration", "20", "--out", str(tmp_path)], cwd=str(ROOT),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 20
+            while emu.stats.commands_valid < 400 and time.monotonic() < deadline:  # 2 s of commands
+                time.sleep(0.01)
+            assert not emu.latched and max(emu.setpoint_mpa) > 0.0
+            host.send_signal(signal.SIGKILL)
+            host.wait(timeout=5)
+        finally:
+            if host.poll() is None:
+                host.kill()
+        time.sleep(0.3)
+        trips = [t for t, what in emu.events if what == "watchdog"]
+        assert len(trips) == 1 and emu.latched and emu.setpoint_mpa == [0.0] * 6
+        vent_delay = trips[0] - emu.last_valid_s
+        assert 0.0 < vent_delay <= DP.link.command_timeout_s, vent_delay
+
+        # nothing resumes by itself: commands without a reset (the dead host's session, continued
+        # from another socket) are not applied
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.connect((emu.host, emu.port))
+        session, seq = emu.session, emu.last_seq
+        for k in range(1, 40):
+            sock.send(proto.encode_command(proto.Command(seq + k, session, 0, (0.3,) * 6)))
+            time.sleep(0.002)
+        time.sleep(0.05)
+        assert emu.latched and emu.setpoint_mpa == [0.0] * 6 and emu.stats.max_setpoint_mpa < 0.3
+        # an explicit reset (of a new session), then a command: now it moves
+        sock.send(proto.encode_command(proto.Command(1, 77, 0, (0.0,) * 6, reset=True)))
+        sock.send(proto.encode_command(proto.Command(2, 77, 0, (0.3,) * 6)))
+        time.sleep(0.05)
+        assert not emu.latched and emu.setpoint_mpa == pytest.approx([0.3] * 6, abs=1e-3)
+        reset_at = [t for t, what in emu.events if what == "reset"][-1]
+        sock.close()
+    with record.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    between = [r for r in rows if trips[0] <= float(r["time_s"]) < reset_at]
+    assert len(between) > 200  # the 1 ms cycle ran on
+    assert all(float(r[c]) == 0.0 for r in between for c in r if c.endswith("_setpoint_mpa"))
+    assert all(r["latched"] == "1" for r in between)
+
+
+@pytest.mark.parametrize("fault, kind", [
+    ("stuck:hip@1.5", "stuck_sensor"),
+    ("out_of_range:knee@1.5", "sensor_out_of_range"),
+    ("supply@1.5", "device_reported"),
+])
+def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fault, kind):
+    with emulator_thread(faults=[parse_emulator_fault(fault)]) as emu:
+        device = _adapter(emu.address)
+        # the loop's own stuck-sensor check is off: the adapter's (commands moving) must see it
+        result = run_session(_config(fault.split("@")[0].replace(":", "-"), duration_s=4.0, stuck_sensor_s=None),
+                             tmp_path, device=device)
+        time.sleep(0.05)
+        assert result.loop.ended == "aborted" and result.loop.fault == kind, result.loop.reason
+        assert emu.latched and emu.latch_status & proto.STATUS_VENT_REQUESTED  # the adapter's vent arrived
+        assert [w for _, w in emu.events].count("watchdog") == 0
+    log = read_log(result.folder / "log.csv")
+    assert len(log) == result.loop.periods and log.time_s[-1] >= 1.5
+
+
+def test_no_state_at_open_is_a_link_lost_abort(tmp_path):
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))  # a port nobody answers on
+    address = "127.0.0.1:%d" % sock.getsockname()[1]
+    from controller.devices.device_params import DeviceParams
+
+    dp = DeviceParams.model_validate({**DP.model_dump(), "link": {**DP.link.model_dump(), "open_timeout_s": 0.2}})
+    device = make_device("hardware", default_params(), 1 / RATE_HZ, address=address, device_params=dp)
+    result = run_session(_config("nobody"), tmp_path, device=device)
+    assert result.loop.ended == "aborted" and result.loop.fault == "link_lost"
+    assert "no state from the device" in result.loop.reason
+    got = []
+    sock.settimeout(0.05)
+    try:
+        while True:
+            got.append(proto.decode_command(sock.recv(2048)))
+    except socket.timeout:
+        pass
+    sock.close()
+    assert got and got[-1].vent and all(max(c.pressure_mpa) == 0.0 for c in got)  # only resets, zeros and vents
+
+
+# ------------------------------------------------------------------ fuzzing, both directions
+class FakeDevice:
+    """A device socket the test drives: answers the adapter's reset with valid states."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.5)
+        self.address = "127.0.0.1:%d" % self.sock.getsockname()[1]
+        self.peer = None
+        self.session = 0
+        self.seq = 0
+        self.commands: list[proto.Command] = []
+        self.raw: list[bytes] = []
+
+    def take(self, timeout: float = 0.5) -> None:
+        self.sock.settimeout(timeout)
+        try:
+            while True:
+                data, self.peer = self.sock.recvfrom(2048)
+                self.raw.append(data)
+                cmd = proto.decode_command(data)
+                self.commands.append(cmd)
+                if cmd.reset:
+                    self.session = cmd.session
+                self.sock.settimeout(0.0)
+        except (BlockingIOError, socket.timeout):
+            pass
+
+    def state(self, hip: float | None = None, knee: float = 0.4, status: int = 0) -> bytes:
+        self.seq += 1
+        if hip is None:  # a live sensor: its reading changes
+            hip = 1.57 + 1e-5 * (self.seq % 100)
+        return proto.encode_state(proto.State(self.seq, self.session, 0, 0, 0, 0, 0, status, 0, hip, knee, None))
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, self.peer)
+
+
+def _open_against(fake: FakeDevice, device) -> None:
+    device.close()
+    fake.commands.clear()
+    fake.raw.clear()
+    opener = threading.Thread(target=device.open)
+    opener.start()
+    fake.take()
+    fake.send(fake.state())
+    opener.join(timeout=5)
+    assert device.read().hip_rad == pytest.approx(1.57, abs=2e-3)
+
+
+@pytest.fixture
+def fake_and_adapter():
+    fake = FakeDevice()
+    device = _adapter(fake.address)
+    _open_against(fake, device)
+    yield fake, device
+    device.close()
+    fake.sock.close()
+
+
+garbage = st.one_of(
+    st.binary(max_size=120),
+    st.binary(min_size=proto.STATE_SIZE, max_size=proto.STATE_SIZE),
+    st.tuples(st.integers(0, proto.STATE_SIZE - 1), st.integers(1, 255)),  # one flipped byte of a valid state
+    st.integers(0, 255),  # a valid state with this version, resealed
+    st.just("replay"),
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(items=st.lists(garbage, min_size=1, max_size=8),
+       commands=st.lists(st.one_of(st.floats(), st.floats(-1, 2)), min_size=6, max_size=6))
+def test_fuzzed_states_never_crash_the_adapter_nor_let_a_pressure_above_the_limit_out(fake_and_adapter, items,
+                                                                                         commands):
+    fake, device = fake_and_adapter
+    if device._stopped:  # a fault ended the previous example's session: a new one
+        _open_against(fake, device)
+    for item in items:
+        if isinstance(item, bytes):
+            data = item
+        elif isinstance(item, tuple):
+            data = bytearray(fake.state())
+            data[item[0]] ^= item[1]
+            data = bytes(data)
+        elif item == "replay":
+            data = fake.state()
+            fake.send(data)
+        else:
+            valid = fake.state()
+            body = valid[:2] + bytes([item]) + valid[3:-4]
+            data = body + zlib_crc(body)
+        fake.send(data)
+    fake.send(fake.state())
+    time.sleep(0.004)
+    try:
+        device.read()
+        device.command(commands)
+    except (DeviceFault, DeviceError):
+        pass
+    fake.take(0.01)
+    assert device._thread.is_alive()
+    for cmd in fake.commands:
+        assert all(0.0 <= p <= LIMIT_MPA + 1e-6 for p in cmd.pressure_mpa)
+        assert not (cmd.vent and max(cmd.pressure_mpa) > 0)
+
+
+def zlib_crc(body: bytes) -> bytes:
+    import zlib
+
+    return zlib.crc32(body).to_bytes(4, "big")
+
+
+def test_a_run_of_bad_states_is_a_fault_and_nothing_is_sent_after_the_vent(fake_and_adapter):
+    fake, device = fake_and_adapter
+    device.command([0.2] * 6)
+    for _ in range(DP.link.max_bad_datagrams):
+        fake.send(b"\x00" * proto.STATE_SIZE)
+    fake.send(fake.state())  # a valid one after the run does not undo the fault
+    time.sleep(0.02)
+    with pytest.raises(LinkLost, match="invalid or out-of-order"):
+        device.read()
+    with pytest.raises(DeviceError):
+        device.command([0.2] * 6)
+    fake.take(0.05)
+    assert fake.commands[-1].vent
+    n = len(fake.raw)
+    with pytest.raises(DeviceError):
+        device.command([0.1] * 6)
+    fake.take(0.05)
+    assert len(fake.raw) == n  # no command after a stop
+
+
+def test_not_a_number_set_point_vents(fake_and_adapter):
+    fake, device = fake_and_adapter
+    device.command([0.1, 0.9, -1.0, 0.2, 0.3, 0.4])
+    with pytest.raises(DeviceError):
+        device.command([0.1, math.nan, 0.1, 0.1, 0.1, 0.1])
+    fake.take(0.05)
+    sent = [c for c in fake.commands if not c.reset]
+    assert sent[0].pressure_mpa == pytest.approx((0.1, LIMIT_MPA, 0.0, 0.2, 0.3, 0.4), abs=1e-6)
+    assert all(c.vent for c in sent[1:]) and len(sent) > 1
+
+
+def test_fuzzed_commands_never_crash_the_emulator_nor_exceed_the_limit():
+    with emulator_thread() as emu:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.connect((emu.host, emu.port))
+        session = 4242
+        sock.send(proto.encode_command(proto.Command(1, session, 0, (0.0,) * 6, reset=True)))
+        sent = {"seq": 1}
+        good = proto.encode_command(proto.Command(2, session, 0, (0.2,) * 6))
+
+        def reseal(body: bytes) -> bytes:
+            return body + zlib_crc(body)
+
+        fuzz = st.one_of(
+            st.binary(max_size=120),
+            st.binary(min_size=proto.COMMAND_SIZE, max_size=proto.COMMAND_SIZE),
+            st.tuples(st.integers(0, proto.COMMAND_SIZE - 1), st.integers(1, 255)).map(
+                lambda t: bytes(b ^ t[1] if i == t[0] else b for i, b in enumerate(good))),
+            st.integers(0, 255).map(lambda v: reseal(good[:2] + bytes([v]) + good[3:-4])),
+            # valid CRC, any six 32-bit floats (NaN, inf, negative, above the limit), any flags
+            st.tuples(st.lists(st.floats(width=32), min_size=6, max_size=6), st.integers(0, 3)).map(
+                lambda t: reseal(good[:20] + t[1].to_bytes(2, "big") + b"\0\0"
+                                 + b"".join(__import__("struct").pack(">f", x) for x in t[0]))),
+            st.just(good),  # replayed
+        )
+
+        @settings(max_examples=150, deadline=None)
+        @given(st.lists(fuzz, min_size=1, max_size=6))
+        def run(items):
+            for data in items:
+                sock.send(data)
+            sent["seq"] += 1
+            sock.send(proto.encode_command(proto.Command(sent["seq"] + 10, session, 0, (0.4,) * 6)))
+            assert emu._thread.is_alive()
+            assert emu.stats.max_setpoint_mpa <= DP.regulators.pressure_limit_mpa
+            assert max(emu.plant.state.pressure_mpa) <= DP.regulators.pressure_limit_mpa + 1e-9
+
+        run()
+        time.sleep(0.05)
+        assert emu._thread.is_alive() and emu.stats.commands_rejected > 100
+        assert emu.stats.max_setpoint_mpa <= DP.regulators.pressure_limit_mpa
+        assert set(emu.stats.rejected_by_check) <= {"size", "magic", "version", "kind", "crc", "value",
+                                                    "above_limit", "replay", "reset_with_pressure", "session"}
+        sock.close()
