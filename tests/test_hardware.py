@@ -153,7 +153,7 @@ def test_emulator_gone_mid_session_aborts_within_100_ms_with_the_log_intact(tmp_
     assert result.loop.ended == "aborted" and result.loop.fault == "link_lost", result.loop.reason
     assert "link_lost" in result.meta["reason"] and result.meta["ended"] == "aborted"
     if how == "silence":  # the device's last state: the last one the adapter took
-        gone = device.fault_time - device.link_state()["state_age_ms"] / 1000
+        gone = device.last_state_time
     assert device.fault_time - gone <= 0.100, device.fault_time - gone
     log = read_log(result.folder / "log.csv")
     assert len(log) == result.loop.periods == len(times)
@@ -208,7 +208,7 @@ def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vent
         sock.close()
     with record.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
-    between = [r for r in rows if trips[0] <= float(r["time_s"]) < reset_at]
+    between = [r for r in rows if trips[0] + 1e-5 <= float(r["time_s"]) < reset_at - 1e-5]  # rows: 1 us
     assert len(between) > 200  # the 1 ms cycle ran on
     assert all(float(r[c]) == 0.0 for r in between for c in r if c.endswith("_setpoint_mpa"))
     assert all(r["latched"] == "1" for r in between)
@@ -230,7 +230,9 @@ def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fa
         assert emu.latched and emu.latch_status & proto.STATUS_VENT_REQUESTED  # the adapter's vent arrived
         assert [w for _, w in emu.events].count("watchdog") == 0
     log = read_log(result.folder / "log.csv")
-    assert len(log) == result.loop.periods and log.time_s[-1] >= 1.5
+    # the fault comes 1.5 s after the device's reset (the loop starts after it): the log holds the
+    # session up to the fault
+    assert len(log) == result.loop.periods and log.time_s[-1] >= 1.0
 
 
 def test_no_state_at_open_is_a_link_lost_abort(tmp_path):
@@ -298,9 +300,12 @@ def _open_against(fake: FakeDevice, device) -> None:
     device.close()
     fake.commands.clear()
     fake.raw.clear()
+    old_session = fake.session
     opener = threading.Thread(target=device.open)
     opener.start()
-    fake.take()
+    deadline = time.monotonic() + 2.0
+    while fake.session in (0, old_session) and time.monotonic() < deadline:
+        fake.take(0.05)  # until the new session's reset
     fake.send(fake.state())
     opener.join(timeout=5)
     assert device.read().hip_rad == pytest.approx(1.57, abs=2e-3)

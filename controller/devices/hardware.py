@@ -150,7 +150,8 @@ class HardwareDevice(Device):
             raise DeviceError("hardware device is not open")
 
     def read(self) -> Measurement:
-        if self._fault is not None:
+        if self._fault is not None:  # found by the receiver thread (a run of bad datagrams)
+            self.vent()
             raise self._fault
         if self._sock is None:
             raise DeviceError("hardware device is not open")
@@ -339,6 +340,12 @@ class HardwareDevice(Device):
                                         f"while its commands changed by {moved:.3f} MPa"), now)
 
     # ------------------------------------------------------------------ reporting
+    @property
+    def last_state_time(self) -> float | None:
+        """When the latest valid state arrived (time.monotonic()), None before the first."""
+        latest = self._latest
+        return latest[1] if latest else None
+
     def link_state(self) -> dict:
         """Round-trip time, loss both ways, bad datagrams, device status: for a server to poll."""
         latest = self._latest
