@@ -184,7 +184,9 @@ def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vent
             if host.poll() is None:
                 host.kill()
         time.sleep(0.3)
-        trips = [t for t, what in emu.events if what == "watchdog"]
+        # (a trip while the host prepared its session is possible on a loaded computer: its first
+        # command resets it; the one that counts is the one after the host's last command)
+        trips = [t for t, what in emu.events if what == "watchdog" and t > emu.last_valid_s]
         assert len(trips) == 1 and emu.latched and emu.setpoint_mpa == [0.0] * 6
         vent_delay = trips[0] - emu.last_valid_s
         assert 0.0 < vent_delay <= DP.link.command_timeout_s, vent_delay
@@ -228,7 +230,11 @@ def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fa
         time.sleep(0.05)
         assert result.loop.ended == "aborted" and result.loop.fault == kind, result.loop.reason
         assert emu.latched and emu.latch_status & proto.STATUS_VENT_REQUESTED  # the adapter's vent arrived
-        assert [w for _, w in emu.events].count("watchdog") == 0
+        events = [w for _, w in emu.events]
+        last_reset = len(events) - 1 - events[::-1].index("reset")
+        # no watchdog vent in the session (one while it prepared is possible on a loaded computer:
+        # the first command resets it); the adapter's vent ends it
+        assert "watchdog" not in events[last_reset:] and events[-1] == "vent", events
     log = read_log(result.folder / "log.csv")
     # the fault comes 1.5 s after the device's reset (the loop starts after it): the log holds the
     # session up to the fault

@@ -37,6 +37,13 @@ def test_command_layout_is_the_documented_one():
     assert struct.unpack_from(">I", data, 48)[0] == zlib.crc32(data[:48])
 
 
+def test_the_worked_example_of_the_protocol_document():
+    data = proto.encode_command(_command(vent=True))
+    assert data.hex() == ("414701010000000" "7deadbeef00000000075bcd1500010000"
+                          "3dcccccd3e4ccccd3e99999a3ecccccd3f00000000000000" "a89a931e")
+    assert zlib.crc32(b"123456789") == 0xCBF43926  # the CRC-32 the document names
+
+
 def test_state_layout_is_the_documented_one():
     st_ = proto.State(5, 9, 1000, 4, 250, 4, 1, proto.STATUS_VENTED, proto.FAULT_SUPPLY, 1.5, 0.25, None)
     data = proto.encode_state(st_)

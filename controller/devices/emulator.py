@@ -41,7 +41,8 @@ from controller.sim.effects import Effect
 from controller.sim.plant import Plant, PlantModel
 
 TICK_S = 0.001  # the I/O cycle
-WATCHDOG_MARGIN_S = 0.002  # trip this much before the timeout, so the outputs are at zero by it
+WATCHDOG_MARGIN_S = 0.004  # trip this much before the timeout, so the outputs are at zero by it
+SPIN_S = 0.0015  # busy-wait this last part before a watchdog deadline
 EMULATOR_FAULT_KINDS = ("stuck", "out_of_range", "silence", "supply")
 RECORD_COLUMNS = ("time_s", "session", "last_seq", "latched", "watchdog",
                   *(f"{m}_setpoint_mpa" for m in MUSCLE_NAMES), *(f"{m}_pressure_mpa" for m in MUSCLE_NAMES),
@@ -224,13 +225,22 @@ class Emulator:
                     rows += 1
                     if rows % 200 == 0:
                         self._record_file.flush()
-                # sleep to the next cycle, or to the watchdog's deadline if that comes first
+                # sleep to the next cycle, or to the watchdog's deadline if that comes first (the
+                # last 1.5 ms before a deadline spinning: a sleep can oversleep by a millisecond)
                 wake = now + TICK_S
+                deadline = None
                 if not self.latched and self.last_valid_s is not None:
-                    wake = min(wake, self.last_valid_s + self.timeout_s - WATCHDOG_MARGIN_S)
-                delay = wake - self.now_s()
-                if delay > 0:
-                    time.sleep(delay)
+                    deadline = self.last_valid_s + self.timeout_s - WATCHDOG_MARGIN_S
+                if deadline is not None and deadline <= wake:
+                    delay = deadline - self.now_s() - SPIN_S
+                    if delay > 0:
+                        time.sleep(delay)
+                    while self.now_s() < deadline:
+                        pass
+                else:
+                    delay = wake - self.now_s()
+                    if delay > 0:
+                        time.sleep(delay)
         finally:
             self.setpoint_mpa = [0.0] * 6
             if self._record_file is not None:
