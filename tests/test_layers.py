@@ -5,7 +5,7 @@
     interface  the device contract: Device, Measurement, faults   (standard library only)
     sim        plant kernel, effects, batches                     (model)
     control    controllers, safety, trajectories, feasibility     (model, interface, sim)
-    devices    the simulated rig (the hardware adapter next)      (model, interface, sim)
+    devices    the simulated rig, the hardware adapter, emulator  (model, interface, sim)
     runtime    loop, sessions, logs, reading the user's files     (everything above)
     analysis   metrics reports, validation, replay of logs        (everything)
 
