@@ -41,7 +41,7 @@ from controller.sim.effects import Effect
 from controller.sim.plant import Plant, PlantModel
 
 TICK_S = 0.001  # the I/O cycle
-WATCHDOG_MARGIN_S = 0.004  # trip this much before the timeout, so the outputs are at zero by it
+WATCHDOG_MARGIN_S = 0.010  # trip this much before the timeout: the outputs at zero by it despite OS jitter
 SPIN_S = 0.0015  # busy-wait this last part before a watchdog deadline
 EMULATOR_FAULT_KINDS = ("stuck", "out_of_range", "silence", "supply")
 RECORD_COLUMNS = ("time_s", "session", "last_seq", "latched", "watchdog",

@@ -324,7 +324,6 @@ class HardwareDevice(Device):
                 if rtt >= 0.0:
                     self._rtt.append(rtt)
         self._latest = (st, now)
-        self._last_device_state = st
 
     def _check_stuck(self, j: int, name: str, value: float, now: float) -> None:
         if self.stuck_s is None:
