@@ -453,3 +453,96 @@ def test_fuzzed_commands_never_crash_the_emulator_nor_exceed_the_limit():
         assert set(emu.stats.rejected_by_check) <= {"size", "magic", "version", "kind", "crc", "value",
                                                     "above_limit", "replay", "reset_with_pressure", "session"}
         sock.close()
+
+
+def test_a_stop_reaches_the_emulator_as_a_vent_within_50_ms(tmp_path):
+    """The stop event (what the server's stop sets): the emulator, in its own process, is vented
+    within 50 ms (its record, stamped on the shared monotonic clock, says when it latched)."""
+    record = tmp_path / "emulator.csv"
+    stop = threading.Event()
+    times: list[float] = []
+    with emulator_process("--record", str(record)) as (proc, address):
+        box = {}
+        runner = threading.Thread(target=lambda: box.update(r=run_session(
+            _config("stop", duration_s=5.0), tmp_path, device=_adapter(address), stop=stop,
+            observer=lambda s: times.append(s.time_s))))
+        runner.start()
+        while not times or times[-1] < 1.5:
+            time.sleep(0.005)
+        stop.set()
+        asked = time.monotonic()
+        runner.join(timeout=10)
+        time.sleep(0.1)
+    assert box["r"].loop.ended == "stopped"
+    with record.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    vented = [float(r["monotonic_s"]) for r in rows if float(r["monotonic_s"]) >= asked - 0.005 and r["latched"] == "1"]
+    assert vented, "the emulator never latched a vent"
+    assert vented[0] - asked <= 0.050, vented[0] - asked
+    after = [r for r in rows if float(r["monotonic_s"]) >= vented[0]]
+    assert all(float(r[c]) == 0.0 for r in after for c in r if c.endswith("_setpoint_mpa"))
+
+
+def _hold(emu: Emulator, pressure_mpa, seconds: float) -> tuple[float, float, float]:
+    """Command a constant pressure through a raw socket; (time since the reset, true hip, knee)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.connect((emu.host, emu.port))
+    sock.send(proto.encode_command(proto.Command(1, 9, 0, (0.0,) * 6, reset=True)))
+    t_end = time.monotonic() + seconds
+    seq = 1
+    while time.monotonic() < t_end:
+        seq += 1
+        sock.send(proto.encode_command(proto.Command(seq, 9, 0, tuple(pressure_mpa))))
+        time.sleep(0.005)
+    st = emu.plant.state
+    t = emu.plant.time_s - emu.session_start_s
+    sock.close()
+    return t, st.hip_rad, st.knee_rad
+
+
+def _batch_hip(effects, pressure_mpa, seconds: float) -> float:
+    from controller.sim.plant import Plant, PlantModel
+
+    plant = Plant(PlantModel.build(default_params(), effects), 0.001)
+    plant.command(pressure_mpa)
+    plant.advance_to(seconds)
+    return plant.state.hip_rad
+
+
+def test_with_effects_the_emulator_plays_a_rig_unlike_the_model():
+    """The emulator's rig under a constant command moves as the batch plant of the same rig, and a
+    heavier shank (extra_mass) moves it otherwise than the nominal one."""
+    from controller.sim.effects import parse_effects
+
+    p = (0.0, 0.0, 0.2, 0.0, 0.0, 0.0)  # the knee flexor alone: the knee folds to its stop, the hip follows
+    heavy_effects = parse_effects(["extra_mass:shank=1.5"])
+    with emulator_thread() as nominal, emulator_thread(effects=heavy_effects) as heavy:
+        t_n, hip_n, _ = _hold(nominal, p, 0.8)
+        t_h, hip_h, _ = _hold(heavy, p, 0.8)
+    # the same rig in batch (a few ms of real-time jitter in where the command starts)
+    assert hip_n == pytest.approx(_batch_hip((), p, t_n), abs=0.02)
+    assert hip_h == pytest.approx(_batch_hip(heavy_effects, p, t_h), abs=0.02)
+    assert abs(hip_h - hip_n) > 0.05, (hip_n, hip_h)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["emulator", "--fault", "stuck@1"], "needs a joint"),
+    (["emulator", "--fault", "melt:hip@1"], "unknown kind"),
+    (["emulator", "--device-params", "/nonexistent/rig.toml"], "cannot read device parameter file"),
+    (["emulator", "--loss", "1.5"], "fraction"),
+    (["simulate", "--device-address", "127.0.0.1:1", "--out", "x"], "need --device hardware"),
+    (["simulate", "--device", "hardware", "--device-address", "127.0.0.1:port", "--out", "x"], "not a number"),
+])
+def test_bad_hardware_inputs_get_one_line(capsys, argv, words):
+    from app.cli import main
+
+    with pytest.raises(SystemExit) if argv[1] == "--loss" else _nothing():
+        code = main(argv)
+        assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and "\n" not in err and "Traceback" not in err
+
+
+@contextmanager
+def _nothing():
+    yield

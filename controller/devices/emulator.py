@@ -18,7 +18,8 @@ Calibration comes from the device parameter file: a set-point becomes a DAC volt
 MPa, offset, quantization) and back; an angle becomes a potentiometer voltage, is quantized by
 the ADC and converted back. Injected faults (``EmulatorFault``: a stuck or out-of-range sensor,
 silence, a supply fault) and random datagram loss let tests play a misbehaving rig. It can record
-its true state, one row per cycle, to a CSV file.
+its true state, one row per cycle, to a CSV file (``time_s`` on its own clock, ``monotonic_s`` on
+the computer's ``time.monotonic()``, which other processes share).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ TICK_S = 0.001  # the I/O cycle
 WATCHDOG_MARGIN_S = 0.010  # trip this much before the timeout: the outputs at zero by it despite OS jitter
 SPIN_S = 0.0015  # busy-wait this last part before a watchdog deadline
 EMULATOR_FAULT_KINDS = ("stuck", "out_of_range", "silence", "supply")
-RECORD_COLUMNS = ("time_s", "session", "last_seq", "latched", "watchdog",
+RECORD_COLUMNS = ("time_s", "monotonic_s", "session", "last_seq", "latched", "watchdog",
                   *(f"{m}_setpoint_mpa" for m in MUSCLE_NAMES), *(f"{m}_pressure_mpa" for m in MUSCLE_NAMES),
                   "hip_rad", "knee_rad", "hip_rad_s", "knee_rad_s", "hip_sensor_rad", "knee_sensor_rad")
 
@@ -223,7 +224,7 @@ class Emulator:
                 if self._writer is not None:
                     self._record(now)
                     rows += 1
-                    if rows % 200 == 0:
+                    if rows % 50 == 0:
                         self._record_file.flush()
                 # sleep to the next cycle, or to the watchdog's deadline if that comes first (the
                 # last 1.5 ms before a deadline spinning: a sleep can oversleep by a millisecond)
@@ -391,7 +392,7 @@ class Emulator:
         st = self.plant.state
         o1, o2 = self.model.sensor_offset_rad
         self._writer.writerow((
-            f"{now:.6f}", self.session, self.last_seq, int(self.latched),
+            f"{now:.6f}", f"{now + self._t0:.6f}", self.session, self.last_seq, int(self.latched),
             int(bool(self.latch_status & proto.STATUS_WATCHDOG)),
             *(f"{p:.6f}" for p in self.setpoint_mpa), *(f"{p:.6f}" for p in st.pressure_mpa),
             f"{st.hip_rad:.6f}", f"{st.knee_rad:.6f}", f"{st.hip_rad_s:.6f}", f"{st.knee_rad_s:.6f}",
