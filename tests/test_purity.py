@@ -1,6 +1,8 @@
 """The model core `controller/` must not depend on the web or network layer.
 
-Forbidden: fastapi, starlette, uvicorn, viser and socket. Two checks: a static scan of every
+Forbidden: fastapi, starlette, uvicorn, viser and socket (socket is allowed in controller/devices/
+only: the hardware adapter and the emulator speak UDP to the rig; the pure layers are
+tests/test_layers.py's business). Two checks: a static scan of every
 source file (imports, and importlib.import_module / __import__ with a literal name), and a fresh
 interpreter that imports every controller module and then looks at sys.modules (socket is left out
 there: scipy imports it transitively; the static scan covers direct socket imports).
@@ -91,8 +93,17 @@ def test_controller_sources_import_no_web_or_network_module():
     assert PACKAGE_DIR / "model" / "params.py" in files  # the scan really sees the package
     violations = []
     for path in files:
-        violations += forbidden_imports(path.read_text(encoding="utf-8"), str(path.relative_to(PACKAGE_DIR.parent)))
+        found = forbidden_imports(path.read_text(encoding="utf-8"), str(path.relative_to(PACKAGE_DIR.parent)))
+        if path.parent == PACKAGE_DIR / "devices":  # the rig's link: UDP sockets, nothing of the web
+            found = [v for v in found if not v.endswith(": socket")]
+        violations += found
     assert violations == []
+
+
+def test_only_the_devices_layer_opens_sockets():
+    users = sorted(str(p.relative_to(PACKAGE_DIR)) for p in PACKAGE_DIR.rglob("*.py")
+                   if any(v.endswith(": socket") for v in forbidden_imports(p.read_text(encoding="utf-8"))))
+    assert users and all(u.startswith("devices/") for u in users), users
 
 
 _PROBE = """
