@@ -5,13 +5,14 @@
 Reports, over real UDP sockets with the emulator in its own process (``airgait emulator``):
 the round-trip time (p50, p99) and the control loop's lateness of a 3 s session; the loss the
 adapter reports with 5 % injected loss; the time from killing the emulator to the session's
-abort (link lost); and the time from killing the host (kill -9) to the emulator's vent, measured
+abort (link lost); the time from a stop to the emulator's vent; and the time from killing the host (kill -9) to the emulator's vent, measured
 on the emulator's clock from its last valid command (median and max over the tries).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import re
 import signal
 import statistics
@@ -89,6 +90,30 @@ def main() -> None:
         proc.wait()
     print(f"emulator killed -> session aborted (link lost): median {statistics.median(aborts) * 1e3:.0f} ms, "
           f"max {max(aborts) * 1e3:.0f} ms over {len(aborts)} tries (limit 100 ms)")
+
+    stops = []
+    for k in range(args.tries):
+        record = out / f"stop{k}.csv"
+        proc, address = emulator("--record", str(record))
+        times = []
+        stop = threading.Event()
+        t = threading.Thread(target=lambda: session(out, f"stop{k}", address, 5.0, stop=stop,
+                                                    observer=lambda s: times.append(s.time_s)))
+        t.start()
+        while not times or times[-1] < 1.5:
+            time.sleep(0.005)
+        stop.set()
+        asked = time.monotonic()
+        t.join()
+        time.sleep(0.1)
+        proc.terminate()
+        proc.wait()
+        with record.open() as handle:
+            rows = list(csv.DictReader(handle))
+        stops.append(min(float(r["monotonic_s"]) for r in rows
+                         if float(r["monotonic_s"]) >= asked - 0.005 and r["latched"] == "1") - asked)
+    print(f"stop event -> emulator vented: median {statistics.median(stops) * 1e3:.1f} ms, "
+          f"max {max(stops) * 1e3:.1f} ms over {len(stops)} tries (limit 50 ms)")
 
     vents = []
     dp = load_device_params()

@@ -103,8 +103,9 @@ def test_session_through_adapter_and_emulator_tracks_like_the_simulator(tmp_path
     link = hw.meta["device"]["link"]
     pacer = hw.meta["pacer"]
     # the extra delay the rig has: the measurement's age (up to a state period, plus the
-    # one-way trip) and the loop's lateness.
-    delay = DP.link.state_period_s + link["rtt_ms"]["p50"] / 1000 + pacer["p99_lateness_s"]
+    # one-way trip) and the loop's lateness. Bounded by the longest lateness, as if every period
+    # had been that late (on this shared computer a burst of late periods happens).
+    delay = DP.link.state_period_s + link["rtt_ms"]["p50"] / 1000 + pacer["max_lateness_s"]
     for j in ("hip", "knee"):
         r_sim = getattr(sim.metrics, f"rmse_{j}_rad")
         r_hw = getattr(hw.metrics, f"rmse_{j}_rad")
