@@ -1,7 +1,7 @@
 """``airgait emulator``: the rig's I/O module emulated, on UDP, in real time (docs/protocol.md).
 
     airgait emulator [--host 127.0.0.1] [--port P] [--params FILE] [--device-params FILE]
-                     [--effects ...] [--seed N] [--record FILE] [--loss F] [--fault ...] [--start HIP KNEE] [--duration S]
+                     [--effects ...] [--seed N] [--record FILE] [--loss F] [--fault ...] [--start HIP KNEE] [--realtime] [--duration S]
 
 It prints the address it bound (``--port 0``: a free port) and runs until Ctrl-C, SIGTERM or
 ``--duration``; then a one-line summary.
@@ -33,6 +33,24 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _realtime_priority() -> str:
+    """Ask the operating system for what a real-time I/O module has: a real-time scheduling class
+    (SCHED_FIFO, low priority 10), else a higher share (nice -10), else nothing. The emulator
+    mostly sleeps (about 5 % of a core), so it takes little from others."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return "SCHED_FIFO 10"
+    except (OSError, AttributeError):
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+        return "nice -10"
+    except (OSError, AttributeError):
+        return "normal (no permission)"
+
+
 def cmd_emulator(args: argparse.Namespace) -> int:
     import signal
     import threading
@@ -55,7 +73,9 @@ def cmd_emulator(args: argparse.Namespace) -> int:
                        initial_state=(*args.start, 0.0, 0.0) if args.start else None)
     except OSError as error:
         raise CliError(f"cannot bind {args.host}:{args.port}: {error.strerror or error}") from None
-    extras = [e.spec() for e in effects] + [f"fault {f.spec()}" for f in faults]
+    extras = [e.spec() for e in effects]
+    if args.realtime:
+        extras.append(f"scheduling {_realtime_priority()}") + [f"fault {f.spec()}" for f in faults]
     extras += [f"loss {args.loss:g}"] if args.loss else []
     print(f"emulator listening on {emu.address} (UDP, protocol v1)"
           f"{'; ' + ', '.join(extras) if extras else ''}", flush=True)
@@ -96,6 +116,8 @@ def register(sub, with_params) -> None:
                         "out_of_range:knee@2, silence@1, supply@3")
     p.add_argument("--start", nargs=2, type=float, metavar=("HIP", "KNEE"),
                    help="where the leg is at power-up [rad], at rest (default: hanging, %.2f %.2f)" % HANGING_POSTURE_RAD)
+    p.add_argument("--realtime", action="store_true",
+                   help="ask for real-time scheduling (SCHED_FIFO, else nice -10), as a rig's I/O module has")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after this long (default: run on)")
     p.set_defaults(func=cmd_emulator)
 

@@ -39,7 +39,7 @@ def config(name: str, duration_s: float) -> SessionConfig:
 
 
 def emulator(*extra: str):
-    proc = subprocess.Popen([sys.executable, "-c", CLI, "emulator", "--port", "0", *extra], cwd=str(ROOT),
+    proc = subprocess.Popen([sys.executable, "-c", CLI, "emulator", "--port", "0", "--realtime", *extra], cwd=str(ROOT),
                             stdout=subprocess.PIPE, text=True)
     address = re.search(r"listening on (\S+) ", proc.stdout.readline()).group(1)
     return proc, address
@@ -79,7 +79,7 @@ def main() -> None:
         t = threading.Thread(target=lambda: box.update(r=session(out, f"kill{k}", address, 5.0,
                                                                  observer=lambda s: times.append(s.time_s))))
         t.start()
-        while not times or times[-1] < 1.5:
+        while (not times or times[-1] < 1.5) and t.is_alive():
             time.sleep(0.005)
         proc.send_signal(signal.SIGKILL)
         gone = time.monotonic()
@@ -100,7 +100,7 @@ def main() -> None:
         t = threading.Thread(target=lambda: session(out, f"stop{k}", address, 5.0, stop=stop,
                                                     observer=lambda s: times.append(s.time_s)))
         t.start()
-        while not times or times[-1] < 1.5:
+        while (not times or times[-1] < 1.5) and t.is_alive():
             time.sleep(0.005)
         stop.set()
         asked = time.monotonic()

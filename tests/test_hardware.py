@@ -57,7 +57,9 @@ def _adapter(address: str):
 @contextmanager
 def emulator_process(*extra: str):
     """``airgait emulator --port 0 ...`` in its own process; yields (process, address)."""
-    proc = subprocess.Popen([sys.executable, "-c", CLI, "emulator", "--port", "0", *extra], cwd=str(ROOT),
+    # --realtime: the scheduling a rig's I/O module has (on this shared computer a normal process
+    # can be kept off the CPU for longer than the 50 ms link timeout)
+    proc = subprocess.Popen([sys.executable, "-c", CLI, "emulator", "--port", "0", "--realtime", *extra], cwd=str(ROOT),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
@@ -145,7 +147,7 @@ def test_emulator_gone_mid_session_aborts_within_100_ms_with_the_log_intact(tmp_
             observer=lambda s: times.append((s.time_s, time.monotonic())))))
         runner.start()
         if how == "kill":
-            while not times or times[-1][0] < 2.0:
+            while (not times or times[-1][0] < 2.0) and runner.is_alive():
                 time.sleep(0.005)
             proc.send_signal(signal.SIGKILL)
             gone = time.monotonic()
@@ -468,7 +470,7 @@ def test_a_stop_reaches_the_emulator_as_a_vent_within_50_ms(tmp_path):
             _config("stop", duration_s=5.0), tmp_path, device=_adapter(address), stop=stop,
             observer=lambda s: times.append(s.time_s))))
         runner.start()
-        while not times or times[-1] < 1.5:
+        while (not times or times[-1] < 1.5) and runner.is_alive():
             time.sleep(0.005)
         stop.set()
         asked = time.monotonic()
