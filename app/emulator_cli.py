@@ -73,9 +73,9 @@ def cmd_emulator(args: argparse.Namespace) -> int:
                        initial_state=(*args.start, 0.0, 0.0) if args.start else None)
     except OSError as error:
         raise CliError(f"cannot bind {args.host}:{args.port}: {error.strerror or error}") from None
-    extras = [e.spec() for e in effects]
+    extras = [e.spec() for e in effects] + [f"fault {f.spec()}" for f in faults]
     if args.realtime:
-        extras.append(f"scheduling {_realtime_priority()}") + [f"fault {f.spec()}" for f in faults]
+        extras.append(f"scheduling {_realtime_priority()}")
     extras += [f"loss {args.loss:g}"] if args.loss else []
     print(f"emulator listening on {emu.address} (UDP, protocol v1)"
           f"{'; ' + ', '.join(extras) if extras else ''}", flush=True)
