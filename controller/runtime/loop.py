@@ -178,6 +178,34 @@ def pacer_for(device: Device, rate_hz: float) -> FastPacer | RealTimePacer:
     return RealTimePacer(1.0 / rate_hz) if getattr(device, "realtime", False) else FastPacer()
 
 
+def realtime_scheduling(priority: int | None):
+    """Ask for SCHED_FIFO at ``priority`` for the calling thread (the loop's), where the system
+    permits it. Returns (what to record in meta.json, a function that restores the old policy)."""
+    import os
+
+    info = {"requested": priority is not None, "granted": False, "policy": "default", "error": None}
+    if priority is None:
+        return info, lambda: None
+    if not hasattr(os, "sched_setscheduler"):
+        info["error"] = "this system has no sched_setscheduler"
+        return info, lambda: None
+    try:
+        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, ValueError) as error:
+        info["error"] = f"{type(error).__name__}: {error}"
+        return info, lambda: None
+    info.update(granted=True, policy="SCHED_FIFO", priority=int(priority))
+
+    def restore() -> None:
+        try:
+            os.sched_setscheduler(0, old_policy, old_param)
+        except OSError:
+            pass
+
+    return info, restore
+
+
 # ------------------------------------------------------------------ supervision
 @dataclass
 class Supervision:
@@ -197,26 +225,42 @@ class Supervision:
     stuck_motion_rad: float = 0.05
 
 
+_ANY_RANGE = ((-math.inf, math.inf), (-math.inf, math.inf))
+
+
 class _Supervisor:
     def __init__(self, limits: Supervision, device: Device) -> None:
         self.limits = limits
         self.range = device.sensor_range_rad
         self.session_clock = getattr(device, "clock", "session") == "session"
+        (self._lo1, self._hi1), (self._lo2, self._hi2) = self.range or _ANY_RANGE
+        self._limit = limits.max_measurement_age_s
+        self._check_tracking = limits.tracking_error_rad is not None or limits.stuck_s is not None
         self._over_since: list[float | None] = [None, None]
         self._stuck: list[tuple[float, float, float] | None] = [None, None]  # (value, since, ref then)
 
     def measurement(self, t: float, meas: Measurement) -> Measurement:
-        """Check a raw measurement; return it stamped on the session clock."""
+        """Check a raw measurement; return it stamped on the session clock. The common case is
+        a few comparisons; a bad measurement takes check_measurement's path to its typed fault."""
+        age = meas.age_s
         if self.session_clock:
-            age = t - meas.time_s
-            if age > meas.age_s + 1e-9:
-                meas = meas._replace(age_s=age)
-            check_measurement(meas, self.limits.max_measurement_age_s, self.range)
-            return meas
-        check_measurement(meas, self.limits.max_measurement_age_s, self.range)
-        return meas._replace(time_s=t - meas.age_s)
+            behind = t - meas.time_s
+            if behind > age + 1e-9:
+                meas = meas._replace(age_s=behind)
+                age = behind
+        limit = self._limit
+        try:
+            fine = ((limit is None or age <= limit) and self._lo1 <= meas.hip_rad <= self._hi1
+                    and self._lo2 <= meas.knee_rad <= self._hi2)
+        except TypeError:
+            fine = False
+        if not fine:  # NaN compares false: every bad case lands here
+            check_measurement(meas, limit, self.range)
+        return meas if self.session_clock else meas._replace(time_s=t - age)
 
     def tracking(self, t: float, ref: RefSample, meas: Measurement) -> str | None:
+        if not self._check_tracking:
+            return None
         lim = self.limits
         for j, (r, m) in enumerate(((ref.hip_rad, meas.hip_rad), (ref.knee_rad, meas.knee_rad))):
             if lim.stuck_s is not None:
@@ -342,10 +386,13 @@ class ControlLoop:
             path = reference.begin_retreat(k * period, period, self.retreat_s, self.rom_rad)
             return k + int(round(path.duration_s * self.rate_hz))
 
-        ctrl.reset()
-        pacer.start()
         k = 0
+        phase_start: float | None = None  # time of the current phase's first sample
+        phase_from = 0  # its sample number (1-based)
+        t_sample = 0.0  # time of the last sample produced
         try:
+            ctrl.reset()
+            pacer.start()
             while True:
                 if stop is not None and stop.is_set():
                     ended, reason = "stopped", "stop requested"
@@ -362,6 +409,9 @@ class ControlLoop:
                     break
                 now_phase = "retreat" if retreat_end >= 0 else ("approach" if k < n_approach else "run")
                 if now_phase != phase:
+                    if phase_start is not None:
+                        phases[phase] = {"start_s": phase_start, "end_s": t_sample, "samples": done - phase_from + 1}
+                        phase_start = None
                     if paced:
                         c0 = time.perf_counter()
                         gc.collect()
@@ -382,12 +432,9 @@ class ControlLoop:
                     row = log_row(sample)
                     log_append(row if with_phase else row[:-1])
                 done += 1
-                span = phases.get(phase)
-                if span is None:
-                    phases[phase] = {"start_s": t, "end_s": t, "samples": 1}
-                else:
-                    span["end_s"] = t
-                    span["samples"] += 1
+                t_sample = t
+                if phase_start is None:
+                    phase_start, phase_from = t, done
                 if observer is not None:
                     observer(sample)
                 if verdict.stop:
@@ -398,8 +445,6 @@ class ControlLoop:
                     ended, reason, fault = "aborted", why, "tracking_error"
                     break
                 k += 1
-            else:  # pragma: no cover - the loop only leaves by break
-                pass
             if ended == "completed":
                 ended, reason = end_when_done
         except KeyboardInterrupt:
@@ -409,6 +454,8 @@ class ControlLoop:
         except Exception as error:  # a failing controller or device must vent, then report
             ended, reason, fault = "aborted", f"{type(error).__name__}: {error}", "exception"
         finally:
+            if phase_start is not None:  # the phase the loop ended in
+                phases[phase] = {"start_s": phase_start, "end_s": t_sample, "samples": done - phase_from + 1}
             safety.vent(reason or "session ended")
             try:
                 device.command(VENTED)

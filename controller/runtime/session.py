@@ -1,10 +1,12 @@
-"""A session from a validated request: trajectory, controller, device, loop, log, metrics.
+"""A session from a validated request: trajectory, controller, device, phases, loop, log, metrics.
 
 :class:`SessionConfig` is everything needed to run one session, as data (pydantic): the CLI builds
-it from flags, the dashboard will build it from a browser form, and it pickles, so a paced
-session can run in its own process. :func:`run_session` runs it on the simulator, as fast as
-possible (batch) or paced in real time, and writes ``<out>/<session_id>/log.csv`` and
-``meta.json`` (docs/formats.md).
+it from flags, the session server from a request body, and it pickles, so a real-time session can
+run in its own process. :func:`run_session` runs it on a device (built by
+controller.devices.make_device or :func:`session_device`; default: the command line's batch
+simulator started at the reference) and writes ``<out>/<session_id>/log.csv`` and ``meta.json``
+(docs/formats.md, docs/runtime.md). Metrics are computed as the run goes: memory does not grow
+with the session's length.
 """
 
 from __future__ import annotations
@@ -21,13 +23,13 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from controller import __version__
 from controller.control.controllers import Controller, make_controller
-from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER_SINE_RAD
+from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, HANGING_POSTURE_RAD, PAPER_SINE_RAD
 from controller.devices import DEVICE_KINDS, make_device
 from controller.interface.device import Device, DeviceError, DeviceFault, Measurement
 from controller.sim.effects import Effect, EffectError, parse_effects
 from controller.control.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
 from controller.runtime.logs import LogWriter, write_meta
-from controller.runtime.loop import ControlLoop, LoopResult, LoopSample, StopSignal, Supervision
+from controller.runtime.loop import ControlLoop, LoopResult, LoopSample, StopSignal, Supervision, realtime_scheduling
 from controller.runtime.meta import SessionMeta
 from controller.runtime.phases import (
     DEFAULT_APPROACH_MIN_S, DEFAULT_APPROACH_SPEED_RAD_S, MAX_RETREAT_S, SessionReference, plan_approach,
@@ -109,6 +111,8 @@ class SessionConfig(BaseModel):
                                                 description="an older measurement is a device fault")
     stuck_sensor_s: float | None = Field(default=0.5, gt=0.0, le=60.0,
                                          description="a reading unchanged this long while its reference moves")
+    realtime_priority: int | None = Field(default=None, ge=1, le=99,
+                                          description="real-time devices: ask for SCHED_FIFO at this priority")
 
     @field_validator("effects")
     @classmethod
@@ -201,21 +205,41 @@ def reference_start(prep: Prepared) -> tuple[tuple[float, float, float, float], 
     return (r0.hip_rad, r0.knee_rad, r0.hip_rad_s, r0.knee_rad_s), safe0.pressure_mpa
 
 
-def session_device(config: SessionConfig, *, realtime: bool = True, start: Literal["rest", "reference"] = "rest",
+def rest_start(prep: Prepared) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
+    """The simulator hanging at rest, its regulators settled at the controller's command for
+    holding that posture (the co-contraction). From vented regulators instead, the inflation
+    transient pulls the knee up to 0.033 rad below its 0 rad limit (measured with the paper
+    controller), beyond the safety layer's 0.03 rad tolerance; a rig will need a force ramp at
+    start-up (the hardware issue). Returns (initial_state, initial_pressure_mpa)."""
+    from controller.control.trajectories import RefSample
+
+    hip, knee = HANGING_POSTURE_RAD
+    rest = RefSample(hip, knee, 0.0, 0.0, 0.0, 0.0)
+    held = prep.controller.settled_pressure_mpa(rest, Measurement(0.0, hip, knee))
+    safe = SafetyLayer(prep.params).filter(0.0, (hip, knee), held)
+    prep.controller.reset()
+    return (hip, knee, 0.0, 0.0), safe.pressure_mpa
+
+
+def session_device(config: SessionConfig, *, realtime: bool = True,
+                   start: Literal["rest", "vented", "reference"] = "rest",
                    params: OrthosisParams | None = None) -> Device:
     """The device a session request names, built by the factory (controller.devices.make_device).
 
-    ``start`` (simulator only): ``rest``, hanging at rest with the regulators vented, as a real leg
-    starts (the session then approaches the trajectory); ``reference``, at the reference's first
-    state with the regulators settled (the command line's policy). Raises SessionError (one line)
-    for a request that cannot be built, e.g. ``hardware`` today.
+    ``start`` (simulator only): ``rest``, hanging at rest, the regulators holding it (the session
+    then approaches the trajectory; :func:`rest_start`); ``vented``, hanging at rest with the
+    regulators vented; ``reference``, at the reference's first state with the regulators settled
+    (the command line's policy). Raises SessionError (one line)
+    for a request that cannot be built (an unknown kind, a bad device address).
     """
     prep = prepare(config, params)
     state = pressure = None
     if start == "reference":
         state, pressure = reference_start(prep)
-    elif start != "rest":
-        raise SessionError(f"start must be 'rest' or 'reference', got {start!r}")
+    elif start == "rest":
+        state, pressure = rest_start(prep)
+    elif start != "vented":
+        raise SessionError(f"start must be 'rest', 'vented' or 'reference', got {start!r}")
     try:
         return make_device(config.device, prep.params, 1.0 / prep.rate_hz, effects=prep.effects, seed=config.seed,
                            realtime=realtime, initial_state=state, initial_pressure_mpa=pressure)
@@ -285,12 +309,10 @@ def run_session(
     prep = prepare(config, params)
     rate, traj = prep.rate_hz, prep.trajectory
     period = 1.0 / rate
-    at_reference = device is None and config.device == "simulator"
+    at_reference = device is None
     if device is None and config.device != "simulator":
-        try:  # another rig, at its default address (controller.devices.make_device)
-            device = make_device(config.device, prep.params, period)
-        except DeviceError as error:
-            raise SessionError(str(error)) from None
+        raise SessionError(f"a session on device '{config.device}' needs the device: pass device= "
+                           f"(controller.devices.make_device('{config.device}', ..., address=...), or session_device)")
     if device is None:
         state, pressure = reference_start(prep)
         device = make_device("simulator", prep.params, period, effects=prep.effects, seed=config.seed,
@@ -362,6 +384,8 @@ def run_session(
     loop = ControlLoop(device, controller, reference, SafetyLayer(prep.params), rate, config.duration_s,
                        log=log, observer=observe, stop=stop, soft_stop=soft_stop, retreat=config.retreat,
                        retreat_s=config.retreat_s, supervision=supervision, rom_rad=prep.params.joints.rom_rad)
+    realtime = bool(getattr(device, "realtime", False))
+    scheduling, restore = realtime_scheduling(config.realtime_priority if realtime else None)
     try:
         if early is None:
             result = loop.run()
@@ -369,6 +393,7 @@ def run_session(
             device.vent()
             result = early
     finally:
+        restore()
         device.close()
         log.close()
     metrics, extra = recorder.results()
@@ -383,6 +408,7 @@ def run_session(
         safety_clips=result.safety_clips,
         phases=result.phases,
         gc=result.gc,
+        scheduling=scheduling,
         metrics=metrics.as_dict() if metrics else None,
         device=device.describe(),  # at the end: what the link did (round trips, loss) for a rig
         **({"extra_metrics": extra} if extra else {}),
