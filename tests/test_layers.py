@@ -191,4 +191,8 @@ def test_loading_parameters_does_not_load_the_simulator():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
                          cwd=str(PACKAGE_DIR.parent))
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() in ("[]", "['controller.sim', 'controller.sim.compiled']")  # KNOWN_UNTIL_KERNEL
+    # KNOWN_UNTIL_KERNEL: geometry's fast path comes from sim.compiled, which takes the friction
+    # forms from sim.effects (08a115a); the plant itself stays unloaded.
+    assert out.stdout.strip() in ("[]", "['controller.sim', 'controller.sim.compiled']",
+                                  "['controller.sim', 'controller.sim.compiled', 'controller.sim.effects']")
+    assert "controller.sim.plant" not in out.stdout
