@@ -134,7 +134,7 @@ def _session_config(args: argparse.Namespace):
             trajectory=spec, controller=args.controller, lag_compensation=args.lag_compensation,
             base_force_n=args.base_force, rate_hz=args.rate, duration_s=args.duration, seed=args.seed,
             effects=args.effects or [], params_file=args.params, scale_to_fit=args.scale_to_fit, name=args.name,
-            device=getattr(args, "device", "simulator"),
+            device=getattr(args, "device", "simulator"), realtime_priority=getattr(args, "realtime_priority", None),
         )
     except ValidationError as error:
         raise CliError(flatten_validation_error(error)[0]) from None
@@ -290,6 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device-address", metavar="HOST:PORT", help="hardware: the device's address "
                    "(default: the device parameter file's)")
     p.add_argument("--device-params", metavar="FILE", help="hardware: device parameter file (TOML); default: built-in")
+    p.add_argument("--realtime-priority", type=int, metavar="N", help="real-time device: run the loop under "
+                   "SCHED_FIFO at this priority (1-99) when the system grants it")
     p.set_defaults(func=cmd_simulate)
 
     p = with_params(sub.add_parser("replay", help="replay a session's commands open loop on the simulator"))

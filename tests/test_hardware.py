@@ -47,7 +47,7 @@ def _config(name: str, duration_s: float = 3.0, frequency_hz: float = 0.2, **kw)
     # paper's controller 30 mrad: aborted by the safety layer's 30 mrad tolerance).
     return SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=frequency_hz), controller="feedback",
                          lag_compensation=True, duration_s=duration_s, device=kw.pop("device", "hardware"),
-                         name=name, **kw)
+                         name=name, realtime_priority=10, **kw)  # granted where the system allows it
 
 
 def _adapter(address: str):
@@ -174,7 +174,7 @@ def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vent
     with emulator_thread(record=record) as emu:
         host = subprocess.Popen([sys.executable, "-c", CLI, "simulate", "--device", "hardware", "--device-address",
                                  emu.address, "--controller", "feedback", "--lag-compensation", "--frequency",
-                                 "0.2", "--duration", "20", "--out", str(tmp_path)], cwd=str(ROOT),
+                                 "0.2", "--duration", "20", "--realtime-priority", "10", "--out", str(tmp_path)], cwd=str(ROOT),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             deadline = time.monotonic() + 20
