@@ -267,7 +267,7 @@ def test_check_measurement_raises_the_typed_faults():
 
 
 # ------------------------------------------------------------------ factory and request
-def test_the_factory_builds_the_simulator_batch_or_real_time_and_refuses_hardware_in_one_line(params):
+def test_the_factory_builds_the_simulator_batch_or_real_time_and_the_hardware_adapter(params):
     batch = make_device("simulator", params, 0.005)
     rt = make_device("simulator", params, 0.005, realtime=True)
     assert isinstance(batch, SimulatedDevice) and not batch.realtime and rt.realtime
@@ -275,19 +275,23 @@ def test_the_factory_builds_the_simulator_batch_or_real_time_and_refuses_hardwar
         m = batch.read()
         assert abs(m.hip_rad - HANGING_POSTURE_RAD[0]) < 0.01 and abs(m.knee_rad) < 0.01
         assert m.pressure_mpa == ZEROS
+    hw = make_device("hardware", params, 0.005)  # built, not opened: no socket yet
+    assert hw.kind == "hardware" and hw.realtime and hw.clock == "monotonic"
     with pytest.raises(DeviceUnavailable) as info:
-        make_device("hardware", params, 0.005)
-    assert "not available yet" in str(info.value) and "\n" not in str(info.value)
+        make_device("hardware", params, 0.005, address="127.0.0.1:port")
+    assert "hardware" in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(DeviceUnavailable) as info:
+        make_device("robot", params, 0.005)
+    assert "unknown device" in str(info.value)
 
 
-def test_a_hardware_session_is_refused_with_one_line(tmp_path):
+def test_a_hardware_session_without_its_device_is_refused_with_one_line(tmp_path):
     config = SessionConfig(trajectory=SINE, duration_s=1.0, device="hardware")
     with pytest.raises(SessionError) as info:
-        run_session(config, tmp_path)
+        run_session(config, tmp_path)  # never silently on the simulator
     assert "hardware" in str(info.value) and "\n" not in str(info.value)
-    with pytest.raises(SessionError):
-        session_device(config)
     assert not any(tmp_path.iterdir())  # nothing written
+    assert session_device(config).kind == "hardware"  # the adapter at the device file's address
 
 
 def test_a_device_of_another_kind_than_requested_is_refused(params, tmp_path):

@@ -5,7 +5,7 @@
     interface  the device contract: Device, Measurement, faults   (standard library only)
     sim        plant kernel, effects, batches                     (model)
     control    controllers, safety, trajectories, feasibility     (model, interface, sim)
-    devices    the simulated rig (the hardware adapter next)      (model, interface, sim)
+    devices    the simulated rig, the hardware adapter, emulator  (model, interface, sim)
     runtime    loop, sessions, logs, reading the user's files     (everything above)
     analysis   metrics reports, validation, replay of logs        (everything)
 
@@ -191,5 +191,8 @@ def test_loading_parameters_does_not_load_the_simulator():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
                          cwd=str(PACKAGE_DIR.parent))
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() in ("[]", "['controller.sim', 'controller.sim.compiled']",  # KNOWN_UNTIL_KERNEL
+    # KNOWN_UNTIL_KERNEL: geometry's fast path comes from sim.compiled, which takes the friction
+    # forms from sim.effects (08a115a); the plant itself stays unloaded.
+    assert out.stdout.strip() in ("[]", "['controller.sim', 'controller.sim.compiled']",
                                   "['controller.sim', 'controller.sim.compiled', 'controller.sim.effects']")
+    assert "controller.sim.plant" not in out.stdout

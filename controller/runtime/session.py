@@ -248,8 +248,8 @@ def session_device(config: SessionConfig, *, realtime: bool = True,
     then approaches the trajectory; :func:`rest_start`); ``vented``, hanging at rest with the
     regulators vented; ``reference``, at the reference's first state with the regulators settled
     (the command line's policy). Raises SessionError (one line)
-    for a request that cannot be built, e.g. ``hardware`` today. ``prepared``: the session
-    already prepared (:func:`prepare`), to build and check it once.
+    for a request that cannot be built (an unknown kind, a bad device address). ``prepared``: the
+    session already prepared (:func:`prepare`), to build and check it once.
     """
     prep = prepared if prepared is not None else prepare(config, params)
     state = pressure = None
@@ -331,12 +331,10 @@ def run_session(
     rate, traj = prep.rate_hz, prep.trajectory
     period = 1.0 / rate
     at_reference = device is None
+    if device is None and config.device != "simulator":
+        raise SessionError(f"a session on device '{config.device}' needs the device: pass device= "
+                           f"(controller.devices.make_device('{config.device}', ..., address=...), or session_device)")
     if device is None:
-        if config.device != "simulator":
-            try:
-                make_device(config.device, prep.params, period)
-            except DeviceError as error:
-                raise SessionError(str(error)) from None
         state, pressure = reference_start(prep)
         device = make_device("simulator", prep.params, period, effects=prep.effects, seed=config.seed,
                              initial_state=state, initial_pressure_mpa=pressure)
@@ -436,6 +434,7 @@ def run_session(
         gc=result.gc,
         scheduling=scheduling,
         metrics=metrics.as_dict() if metrics else None,
+        device=device.describe(),  # at the end: what the link did (round trips, loss) for a rig
         **({"extra_metrics": extra} if extra else {}),
     )
     meta = SessionMeta.model_validate({**meta.model_dump(exclude_unset=True), **updates})
