@@ -23,8 +23,17 @@ def _is_loopback(host: str) -> bool:
 def cmd_serve(args: argparse.Namespace) -> int:
     from app.cli import CliError
 
-    if args.device != "simulator":
-        raise CliError(f"--device {args.device}: only the simulator is available (the hardware adapter comes later)")
+    device_options: dict = {}
+    if args.device == "hardware":
+        from controller.devices.device_params import DeviceParamsError, load_device_params
+
+        try:
+            load_device_params(args.device_params)  # refuse a bad file before serving
+        except DeviceParamsError as error:
+            raise CliError(str(error)) from None
+        device_options = {"address": args.device_address, "device_params": args.device_params}
+    elif args.device_address or args.device_params:
+        raise CliError("--device-address and --device-params need --device hardware")
     tls = bool(args.ssl_certfile and args.ssl_keyfile)
     if bool(args.ssl_certfile) != bool(args.ssl_keyfile):
         raise CliError("--ssl-certfile and --ssl-keyfile go together")
@@ -43,7 +52,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     token = os.environ.get("AIRGAIT_TOKEN") or secrets.token_urlsafe(32)
     try:
-        app = create_app(args.sessions_dir, token=token, params_file=args.params, device=args.device, host=args.host,
+        app = create_app(args.sessions_dir, token=token, params_file=args.params, device=args.device,
+                         device_options=device_options, host=args.host,
                          port=args.port, allowed_hosts=tuple(args.allow_host or ()), eager_loop=True,
                          secure_cookie=tls)
     except ParameterError as error:
@@ -100,7 +110,11 @@ def register(sub, with_params) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--sessions-dir", default="sessions", metavar="DIR")
-    p.add_argument("--device", default="simulator", choices=("simulator", "hardware"))
+    p.add_argument("--device", default="simulator", choices=("simulator", "hardware"),
+                   help="simulator (in real time), or hardware: the rig's I/O module over UDP (or `airgait emulator`)")
+    p.add_argument("--device-address", metavar="HOST:PORT", help="hardware: the device's address "
+                   "(default: the device parameter file's)")
+    p.add_argument("--device-params", metavar="FILE", help="hardware: device parameter file (TOML); default: built-in")
     p.add_argument("--allow-remote", action="store_true", help="allow a --host that is not loopback")
     p.add_argument("--allow-host", action="append", metavar="NAME",
                    help="a host name clients use for this server (Host/Origin check); repeatable")

@@ -72,6 +72,7 @@ def _page(authorized: bool) -> str:
 
 def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, params_file: str | None = None,
                device: str = "simulator", host: str = "127.0.0.1", port: int | None = None,
+               device_options: dict | None = None,
                allowed_hosts: tuple[str, ...] = (), eager_loop: bool = False, secure_cookie: bool = False) -> FastAPI:
     """The app. ``token`` defaults to AIRGAIT_TOKEN or a fresh random one (``app.state.token``)."""
     from controller.runtime.files import load_params
@@ -86,7 +87,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         store = Store(sessions_dir)
-        mgr = SessionManager(store, params, params_file, device, eager_loop)
+        mgr = SessionManager(store, params, params_file, device, eager_loop, device_options)
         mgr.start()
         holder["manager"] = mgr
         app.state.manager = mgr

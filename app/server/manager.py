@@ -30,11 +30,12 @@ def _field_loc(field: str | None) -> list:
 
 class SessionManager:
     def __init__(self, store: Store, params: OrthosisParams, params_file: str | None, device: str = "simulator",
-                 eager_loop: bool = False) -> None:
+                 eager_loop: bool = False, device_options: dict | None = None) -> None:
         self.store = store
         self.params = params
         self.params_file = params_file
         self.device = device
+        self.device_options = dict(device_options or {})  # hardware: address, device parameter file
         self.eager_loop = eager_loop
         self._lock = threading.RLock()
         self._loop = None
@@ -199,7 +200,7 @@ class SessionManager:
             transition_s=t.transition_s, file=file, period_s=t.period_s)
         config = SessionConfig(trajectory=spec, controller=controller, lag_compensation=req.lag_compensation,
                                base_force_n=base_force, duration_s=req.duration_s, params_file=params_file,
-                               name=session_id)
+                               name=session_id, device=self.device)
         try:
             trajectory = spec.build()
         except (TrajectoryError, ValueError) as error:
@@ -262,7 +263,8 @@ class SessionManager:
             self.current = {"id": session_id, "session_no": no, "status": "pending"}
             self._ids[no] = session_id
             job = {"session_no": no, "config": config.model_dump(mode="json"),
-                   "params": params.model_dump(mode="json"), "out_dir": str(self.store.root)}
+                   "params": params.model_dump(mode="json"), "out_dir": str(self.store.root),
+                   "device_options": self.device_options}
             try:
                 self.loop.submit(job)
             except Exception as error:

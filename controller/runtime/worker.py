@@ -233,19 +233,33 @@ def _vent_probe(device, on_vent: Callable[[], None]):
     return VentProbe()
 
 
-def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent):
+def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent, device_options=None):
     """The one call into the runtime's session API.
 
     The simulator stands in for the rig in real time and starts where a rig would: hanging at
     rest (regulators holding it). The runtime approaches the trajectory's first state, runs, and
     retreats to rest at the end or on a soft stop; the emergency stop and the server's death vent
-    at once.
+    at once. On ``hardware`` the adapter talks to the rig (or the emulator) at the address of
+    ``device_options`` and the leg starts wherever it is.
     """
     from controller.runtime.session import prepare, run_session, session_device
 
     config = config.model_copy(update={"retreat": True})
     prep = prepare(config, params)  # built and checked once (the dry run is not free)
-    device = session_device(config, realtime=True, start="rest", prepared=prep)
+    if config.device == "hardware":
+        from controller.devices import make_device
+
+        from controller.interface.device import DeviceError
+        from controller.runtime.session import SessionError
+
+        options = device_options or {}
+        try:
+            device = make_device("hardware", prep.params, 1.0 / prep.rate_hz, address=options.get("address"),
+                                 device_params=options.get("device_params"))
+        except DeviceError as error:
+            raise SessionError(str(error)) from None
+    else:
+        device = session_device(config, realtime=True, start="rest", prepared=prep)
     return run_session(config, out_dir, stop=stop, soft_stop=stop.soft, observer=observer, prepared=prep,
                        device=_vent_probe(device, on_vent))
 
@@ -340,7 +354,8 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     gc.freeze()
     gc.disable()
     try:
-        result = _start_loop(config, Path(job["out_dir"]), params, stop, observer, on_vent)
+        result = _start_loop(config, Path(job["out_dir"]), params, stop, observer, on_vent,
+                             job.get("device_options"))
     except SessionError as error:
         gc.enable()
         live.write(status_code=STATUS_CODES.index("aborted"))
