@@ -1,11 +1,11 @@
-"""The simulated orthosis (controller/sim/plant.py, controller/sim/compiled.py).
+"""The simulated orthosis (controller/sim/plant.py, controller/sim/kernel.py).
 
 Frame (docs/conventions.md): hip_rad = th1, the absolute thigh angle, pi/2 hangs down and
 increasing th1 extends the hip; knee_rad = th2, relative, positive = flexion. Moment arm
 r = -dL/dq: muscle tension drives q up when r > 0 (the hip flexor's hip arm is negative).
 
 What is held here:
-1. the compiled right-hand side, geometry and stepper equal the readable model-core ones;
+1. the kernel's right-hand side, geometry and step equal the readable model-core ones;
 2. the default midpoint integrator at 1 kHz stays far below the sensor noise from RK4 at 10 kHz;
 3. plant basics: rest, energy, end stops (as contacts), regulator lag, supply, dead time;
 4. BatchPlant equals B scalar Plants step for step;
@@ -25,7 +25,9 @@ from hypothesis import strategies as st
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import fsolve
 
-from controller.sim.compiled import compile_accel, compile_stepper
+from array import array
+
+from controller.sim import kernel
 from controller.sim.effects import parse_effects
 from controller.model.params import default_params, default_params_text, params_from_dict
 from controller.sim.plant import BatchPlant, Plant, PlantModel, reference_accel
@@ -47,7 +49,7 @@ RHS_EFFECTS = (
     "extra_mass:shank=0.6,extra_mass:thigh=0.3,viscous_friction:hip=0.8,viscous_friction:knee=0.45"
 )
 
-# The compiled kernel is the readable one rewritten: only rounding may differ. 1e-10 of the
+# The kernel is the readable model rewritten in closed form: only rounding may differ. 1e-10 of the
 # acceleration (with a 1 rad/s^2 floor: the terms summed are up to ~1e3 rad/s^2, so rounding
 # is ~1e-13 rad/s^2 even where they cancel).
 RHS_REL_TOL = 1e-10
@@ -72,9 +74,21 @@ def models(params):
     return {"nominal": PlantModel.build(params), "all_rhs_effects": PlantModel.build(params, parse_effects([RHS_EFFECTS]))}
 
 
-@pytest.fixture(scope="module")
-def compiled(models):
-    return {name: (compile_accel(m, "scalar"), compile_accel(m, "array")) for name, m in models.items()}
+def kernel_accel(model, q1, q2, v1, v2, p, dt_s=1e-3):
+    """The kernel's right-hand side for one rig (without stop reactions: the free leg's)."""
+    numbers = model.kernel_numbers(dt_s)
+    x = array("d", [0.0] * kernel.STATE_SIZE)
+    x[kernel.STATE_SIZE - 6:] = array("d", p)  # the mid-step pressures the right-hand side reads
+    out = []
+    for row in numbers:
+        out.append(kernel.accel(array("d", row), model.geometry.kernel_rows, x, q1, q2, v1, v2)[:2])
+    return out[0] if len(out) == 1 else out
+
+
+def kernel_step(model, dt_s, q1, q2, v1, v2, p, u, n):
+    x = array("d", [q1, q2, v1, v2, *p] + [0.0] * 6)
+    kernel.step(array("d", model.kernel_numbers(dt_s)[0]), model.geometry.kernel_rows, x, array("d", u), n)
+    return x[0], x[1], x[2], x[3], list(x[4:10])
 
 
 def close_accel(a, ref) -> bool:
@@ -112,46 +126,32 @@ def co_contraction_schedule(n: int, period_s: float, amplitude_mpa: float = 0.02
     return np.stack([0.2 - a * s1, 0.2 + a * s1, 0.2 + a * s2, 0.2 - a * s2, 0.1 - a * s3, 0.1 + a * s3], axis=-1)
 
 
-# ============================================================ 1. compiled == readable
+# ============================================================ 1. kernel == readable
 @pytest.mark.parametrize("which", ["nominal", "all_rhs_effects"])
 @settings(max_examples=150, deadline=None)
 @given(q1=hip_in_stops, q2=knee_in_stops, v1=rates, v2=rates, p=pressures)
-def test_compiled_accel_equals_reference_accel(models, compiled, which, q1, q2, v1, v2, p):
-    a1, a2 = compiled[which][0](q1, q2, v1, v2, p)
+def test_kernel_accel_equals_reference_accel(models, which, q1, q2, v1, v2, p):
+    a1, a2 = kernel_accel(models[which], q1, q2, v1, v2, p)
     r1, r2, _ = reference_accel(models[which], q1, q2, v1, v2, p)
     assert close_accel(a1, r1) and close_accel(a2, r2), ((a1, a2), (r1, r2))
 
 
-@pytest.mark.parametrize("which", ["nominal", "all_rhs_effects"])
-@settings(max_examples=40, deadline=None)
-@given(states=st.lists(st.tuples(hip_in_stops, knee_in_stops, rates, rates, pressures), min_size=1, max_size=16))
-def test_array_accel_equals_scalar_accel_elementwise(compiled, which, states):
-    scalar, array = compiled[which]
-    q1, q2, v1, v2 = (np.array([s[i] for s in states]) for i in range(4))
-    p = [np.array([s[4][i] for s in states]) for i in range(6)]
-    a1, a2 = array(q1, q2, v1, v2, p)
-    assert a1.shape == a2.shape == (len(states),)
-    for b, (h, k, w1, w2, pb) in enumerate(states):
-        s1, s2 = scalar(h, k, w1, w2, pb)
-        assert close_accel(a1[b], s1) and close_accel(a2[b], s2)
-
-
 @settings(max_examples=40, deadline=None)
 @given(q1=hip_in_stops, q2=knee_in_stops, v1=rates, v2=rates, p=pressures)
-def test_stacked_array_accel_gives_each_variant_its_own_scalar_accel(params, q1, q2, v1, v2, p):
+def test_stacked_kernel_numbers_give_each_variant_its_own_accel(params, q1, q2, v1, v2, p):
     specs = ["", RHS_EFFECTS, "passive_stiffness:knee=3", "hysteresis:bi_extensor=40,extra_mass:thigh=1",
              "muscle_weakness=0.5,coulomb_friction:knee=1"]
     variants = [PlantModel.build(params, parse_effects([s] if s else [])) for s in specs]
-    a1, a2 = compile_accel(PlantModel.stack(variants), "array")(
-        np.full(5, q1), np.full(5, q2), np.full(5, v1), np.full(5, v2), [np.full(5, x) for x in p])
-    for b, m in enumerate(variants):
-        r1, r2, _ = reference_accel(m, q1, q2, v1, v2, p)
-        assert close_accel(a1[b], r1) and close_accel(a2[b], r2), specs[b]
+    stacked = PlantModel.stack(variants)
+    assert stacked.size == len(variants)
+    for b, (a1, a2) in enumerate(kernel_accel(stacked, q1, q2, v1, v2, p)):
+        r1, r2, _ = reference_accel(variants[b], q1, q2, v1, v2, p)
+        assert close_accel(a1, r1) and close_accel(a2, r2), specs[b]
 
 
 @settings(max_examples=300, deadline=None)
 @given(q1=hip_in_stops, q2=knee_in_stops)
-def test_compiled_geometry_equals_point_model_kernel(models, q1, q2):
+def test_closed_form_geometry_equals_point_model_kernel(models, q1, q2):
     geometry = models["nominal"].geometry
     fast, slow = geometry.at(q1, q2), geometry.at_reference(q1, q2)
     for name in ("length_m", "contraction", "moment_arm_hip_m", "moment_arm_knee_m"):
@@ -193,7 +193,7 @@ def test_one_plant_step_is_the_documented_integrator_on_the_readable_rhs(models,
     dt = 1e-3
     qn, vn, pn, k_max = readable_step(model, dt, q1, q2, v1, v2, p, u)
     assume(HIP_STOPS[0] < qn[0] < HIP_STOPS[1] and KNEE_STOPS[0] < qn[1] < KNEE_STOPS[1])  # no contact
-    n1, n2, w1, w2, pc = compile_stepper(model, dt, "scalar")(q1, q2, v1, v2, list(p), list(u), 1)
+    n1, n2, w1, w2, pc = kernel_step(model, dt, q1, q2, v1, v2, p, u, 1)
     # Each stage's acceleration may differ by RHS_REL_TOL (test above); a step scales it by dt.
     tol_v = 1e-12 + RHS_REL_TOL * dt * max(k_max, 1.0)
     assert abs(w1 - vn[0]) <= 4 * tol_v and abs(w2 - vn[1]) <= 4 * tol_v
@@ -519,7 +519,7 @@ def test_batch_replay_equals_separate_scalar_plants_step_for_step(params):
 
 
 def test_batch_replay_equals_scalar_plants_through_end_stop_contacts(params):
-    """The stop contact (held joint, impact) is generated for both modes: they must agree."""
+    """The stop contact (held joint, impact) in a batch is the one of a single plant."""
     period, n = 0.005, 300
     cmd = co_contraction_schedule(n, period)
     cmd[40:120] = [0.5, 0.0, 0.0, 0.45, 0.0, 0.0]  # thigh and knee onto their stops

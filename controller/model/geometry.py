@@ -27,11 +27,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from controller.model import geometry_kernel
 from controller.model.facts import MUSCLE_NAMES, SEGMENTS
+from controller.model.geometry_kernel import PELVIS, SHANK, THIGH
 from controller.model.params import OrthosisParams
 
-PELVIS, THIGH, SHANK = 0, 1, 2
-CHUNK = 4096  # postures per block in the vectorized paths
 
 
 class GeometrySample(NamedTuple):
@@ -120,9 +120,17 @@ class MuscleGeometry:
                 r_knee.append(zero)
         return lengths, r_hip, r_knee
 
+    @cached_property
+    def kernel_rows(self):
+        """Constants of the closed-form muscle paths (controller/model/geometry_kernel.py)."""
+        return geometry_kernel.path_rows(self.thigh_length_m, [
+            (m.origin_segment, m.origin_m, m.insertion_segment, m.insertion_m, m.rest_length_m)
+            for m in self.muscles])
+
     def at(self, hip_rad: float, knee_rad: float) -> GeometrySample:
-        """Geometry at one posture, in plain Python floats (the control path's fast form)."""
-        return GeometrySample(*self._compiled(hip_rad, knee_rad))
+        """Geometry at one posture, in plain Python floats (the control path's fast form, by the
+        closed form of controller/model/geometry_kernel.py)."""
+        return GeometrySample(*geometry_kernel.geometry_at(self.kernel_rows, len(self.muscles), hip_rad, knee_rad))
 
     def at_reference(self, hip_rad: float, knee_rad: float) -> GeometrySample:
         """:meth:`at` by the generic point-model kernel (readable; tests hold ``at`` to it)."""
@@ -132,32 +140,19 @@ class MuscleGeometry:
         contraction = tuple((m.rest_length_m - L) / m.rest_length_m for m, L in zip(self.muscles, lengths))
         return GeometrySample(tuple(lengths), contraction, tuple(r_hip), tuple(r_knee))
 
-    @cached_property
-    def _compiled(self):
-        # Straight-line code specialized to these attachment points (controller/sim/compiled.py).
-        from controller.sim.compiled import compile_geometry
-
-        return compile_geometry(self, "scalar")
-
-    @cached_property
-    def _compiled_array(self):
-        from controller.sim.compiled import compile_geometry
-
-        return compile_geometry(self, "array")
-
     def evaluate(self, hip_rad, knee_rad) -> GeometryArrays:
-        """Geometry at arrays of postures (any broadcastable shapes): arrays (..., 6)."""
+        """Geometry at arrays of postures (any broadcastable shapes): arrays (..., 6).
+
+        Compiled: the closed form of :meth:`at`, posture by posture. As plain Python: the
+        point model on numpy arrays (:meth:`evaluate_reference`; the same to 1e-12 m)."""
+        if not geometry_kernel.COMPILED:
+            return self.evaluate_reference(hip_rad, knee_rad)
         th1, th2 = np.broadcast_arrays(np.asarray(hip_rad, dtype=float), np.asarray(knee_rad, dtype=float))
         shape = th1.shape
-        q1, q2 = th1.ravel(), th2.ravel()
+        q1, q2 = np.ascontiguousarray(th1.ravel()), np.ascontiguousarray(th2.ravel())
         n, m = q1.size, len(self.muscles)
         out = [np.empty((n, m)) for _ in range(4)]
-        # Blocks small enough for the temporaries to stay in cache: ~3x faster on 1e5 postures.
-        for start in range(0, n, CHUNK):
-            stop = min(start + CHUNK, n)
-            for target, group in zip(out, self._compiled_array(q1[start:stop], q2[start:stop])):
-                for i, column in enumerate(group):
-                    target[start:stop, i] = column
+        geometry_kernel.geometry_fill(self.kernel_rows, m, q1, q2, *out)
         return GeometryArrays(*(a.reshape(shape + (m,)) for a in out))
 
     def evaluate_reference(self, hip_rad, knee_rad) -> GeometryArrays:

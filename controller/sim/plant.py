@@ -19,20 +19,23 @@ regulator output pressures. Per integration step of ``1 / plant_rate_hz`` (>= 1 
 
 Sensors read th + offset + Gaussian noise (seeded).
 
-:class:`Plant` is one rig in plain Python floats (the live simulator); :class:`BatchPlant` runs
-B parameter variants at once on numpy arrays (replays for the diagnosis, parameter sweeps). Both
-use the right-hand side compiled by controller/sim/compiled.py for the same :class:`PlantModel`.
+:class:`Plant` is one rig (the live simulator); :class:`BatchPlant` runs B parameter variants at
+once (replays for the diagnosis, parameter sweeps). Both run the one plant kernel,
+controller/sim/kernel.py, on the numbers of a :class:`PlantModel` (:meth:`PlantModel.kernel_numbers`).
+:func:`reference_accel` is the same right-hand side from the model-core modules, readable and
+slow: the tests hold the kernel to it.
 """
 
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, fields, replace
 from typing import Iterable, Sequence
 
 import numpy as np
 
-from controller.sim.compiled import compile_stepper
+from controller.sim import kernel
 from controller.model.dynamics import LegDynamics
 from controller.sim.effects import Effect, coulomb_torque_nm, hysteresis_force_n
 from controller.model.geometry import MuscleGeometry
@@ -154,13 +157,46 @@ class PlantModel:
             effects=tuple(m.effects for m in models),
         )
 
+    @property
+    def size(self) -> int:
+        """Number of variants: 1 for a built model, B for a stacked one."""
+        return int(np.broadcast(*[np.asarray(v) for v in self.time_constant_s],
+                                np.asarray(self.dynamics.thigh_mass_kg)).size)
+
+    def kernel_numbers(self, dt_s: float) -> np.ndarray:
+        """The kernel's numbers (controller/sim/kernel.py, :func:`~controller.sim.kernel.pack_numbers`) for a plant step of
+        ``dt_s``: an array (size, N_PAR), one row per variant."""
+        if self.integrator not in ("midpoint", "rk4"):
+            raise ValueError(f"unknown integrator {self.integrator!r}")
+        b = self.size
+
+        def column(value) -> np.ndarray:  # a field as B values
+            return np.broadcast_to(np.asarray(value, dtype=float), (b,))
+
+        tau = [column(t) for t in self.time_constant_s]
+        per_muscle = {
+            "lag_step": [1.0 - np.exp(-dt_s / t) for t in tau],
+            "lag_half_step": [1.0 - np.exp(-0.5 * dt_s / t) for t in tau],
+            "hysteresis_n": [column(v) for v in self.hysteresis_n],
+            "force_factor": [column(v) for v in self.force_factor],
+            "damping": [column(v) for v in self.damping_nms_per_rad],
+            "stiffness": [column(v) for v in self.stiffness_nm_per_rad],
+            "coulomb": [column(v) for v in self.coulomb_nm],
+            "rigid_body": [column(v) for v in self.dynamics._consts],
+        }
+        rows = [kernel.pack_numbers(dt_s, end_stops=self.end_stops_rad, rk4=self.integrator == "rk4",
+                                    pam=self.pam.coefficients,
+                                    **{name: [v[i] for v in values] for name, values in per_muscle.items()})
+                for i in range(b)]
+        return np.array(rows, dtype=float)
 
 def reference_accel(model: PlantModel, q1: float, q2: float, v1: float, v2: float, p: Sequence[float]):
     """The plant's right-hand side from the model-core modules, readable and slow.
 
-    Returns (hip_rad_s2, knee_rad_s2, muscle forces [N]). The compiled kernel must equal it.
+    Returns (hip_rad_s2, knee_rad_s2, muscle forces [N]). The kernel must equal it (without
+    the stop reactions, which act only on a joint resting on its stop).
     """
-    g = model.geometry.at(q1, q2)
+    g = model.geometry.at_reference(q1, q2)
     t1 = -model.damping_nms_per_rad[0] * v1 - model.stiffness_nm_per_rad[0] * (q1 - HANGING_POSTURE_RAD[0])
     t2 = -model.damping_nms_per_rad[1] * v2 - model.stiffness_nm_per_rad[1] * (q2 - HANGING_POSTURE_RAD[1])
     forces = []
@@ -200,7 +236,12 @@ class Plant:
         # A whole number of plant steps per control period, at least at the plant rate.
         self.substeps = _substeps(model.plant_rate_hz, self.control_period_s)
         self.dt_s = self.control_period_s / self.substeps
-        self._advance = compile_stepper(model, self.dt_s, "scalar")
+        if model.size != 1:
+            raise ValueError("a Plant is one rig: use BatchPlant for a stacked model")
+        self._par = array("d", model.kernel_numbers(self.dt_s)[0].tolist())
+        self._rows = model.geometry.kernel_rows
+        self._x = array("d", [0.0] * kernel.STATE_SIZE)
+        self._u = array("d", [0.0] * N_MUSCLES)
         self._delay_steps = tuple(d / self.dt_s for d in model.dead_time_s)
         self._has_delay = any(d > 0.0 for d in model.dead_time_s)
         self._rng = np.random.default_rng(seed)
@@ -252,19 +293,24 @@ class Plant:
         steps = int(round(time_s / self.dt_s)) - self._step_index
         if steps <= 0:
             return
-        st = self.state
+        st, x, u = self.state, self._x, self._u
+        x[0], x[1], x[2], x[3] = st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s
+        for i in range(N_MUSCLES):
+            x[kernel.STATE_PRESSURE + i] = st.pressure_mpa[i]
         supply = self.model.supply_mpa
         if self._has_delay:  # the delayed input may change from one step to the next
             for _ in range(steps):
-                u = [x if x < supply else supply for x in self._regulator_input()]
-                st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s, st.pressure_mpa = self._advance(
-                    st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s, st.pressure_mpa, u, 1)
+                for i, value in enumerate(self._regulator_input()):
+                    u[i] = value if value < supply else supply
+                kernel.step(self._par, self._rows, x, u, 1)
                 self._step_index += 1
         else:
-            u = [x if x < supply else supply for x in self._command]
-            st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s, st.pressure_mpa = self._advance(
-                st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s, st.pressure_mpa, u, steps)
+            for i, value in enumerate(self._command):
+                u[i] = value if value < supply else supply
+            kernel.step(self._par, self._rows, x, u, steps)
             self._step_index += steps
+        st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s = x[0], x[1], x[2], x[3]
+        st.pressure_mpa = x[kernel.STATE_PRESSURE:kernel.STATE_PRESSURE + N_MUSCLES].tolist()
         self.time_s = self._step_index * self.dt_s
 
     def advance(self, duration_s: float) -> None:
@@ -307,9 +353,21 @@ class BatchPlant:
         self.control_period_s = float(control_period_s)
         self.substeps = _substeps(model.plant_rate_hz, self.control_period_s)
         self.dt_s = self.control_period_s / self.substeps
-        self._advance = compile_stepper(model, self.dt_s, "array")
-        self.size = int(np.broadcast(*[np.asarray(v) for v in model.time_constant_s],
-                                     np.asarray(model.dynamics.thigh_mass_kg)).size)
+        self.size = model.size
+        self._par = np.ascontiguousarray(model.kernel_numbers(self.dt_s))
+        self._rows = model.geometry.kernel_rows
+
+    def _step(self, x: np.ndarray, u: np.ndarray, n: int) -> None:
+        """``n`` kernel steps of every variant, in place on the state rows ``x`` (B, N_STATE)."""
+        if kernel.COMPILED:
+            kernel.step_batch(self._par, self._rows, x, u, n)
+            return
+        # The same kernel as plain Python: on lists, which Python indexes much faster than arrays.
+        par, rows = self._par.tolist(), self._rows
+        xs, us = x.tolist(), u.tolist()
+        for b in range(len(xs)):
+            kernel.step(par[b], rows, xs[b], us[b], n)
+        x[:] = xs
 
     def replay(self, commands_mpa: np.ndarray, hip_rad: float, knee_rad: float, hip_rad_s: float = 0.0,
                knee_rad_s: float = 0.0, pressure_mpa: Sequence[float] | None = None) -> BatchResult:
@@ -325,30 +383,31 @@ class BatchPlant:
             raise ValueError("commands contain NaN or inf")
         m, b, n = self.model, self.size, cmd.shape[0]
         ones = np.ones(b)
-        q1, q2, v1, v2 = hip_rad * ones, knee_rad * ones, hip_rad_s * ones, knee_rad_s * ones
         p0 = cmd[0] if pressure_mpa is None else np.asarray(pressure_mpa, dtype=float)
-        supply = np.asarray(m.supply_mpa) * ones
-        p = [np.minimum(p0[i] * ones, supply) for i in range(N_MUSCLES)]
-        dead = [np.asarray(d) * ones for d in m.dead_time_s]
-        has_delay = any(np.any(d > 0) for d in dead)
+        supply = (np.asarray(m.supply_mpa) * ones)[:, None]  # (B, 1)
+        x = np.zeros((b, kernel.STATE_SIZE))
+        x[:, 0], x[:, 1], x[:, 2], x[:, 3] = hip_rad, knee_rad, hip_rad_s, knee_rad_s
+        p = kernel.STATE_PRESSURE
+        x[:, p:p + N_MUSCLES] = np.minimum(p0[None, :], supply)
+        dead = np.stack([np.asarray(d, dtype=float) * ones for d in m.dead_time_s], axis=-1)  # (B, 6)
+        has_delay = bool(np.any(dead > 0))
         off1, off2 = (np.asarray(o) * ones for o in m.sensor_offset_rad)
         out_q = np.empty((b, n, 2))
         out_p = np.empty((b, n, N_MUSCLES))
-        advance, period, dt = self._advance, self.control_period_s, self.dt_s
+        period, dt, substeps = self.control_period_s, self.dt_s, self.substeps
+        muscle = np.arange(N_MUSCLES)
         for k in range(n):
-            out_q[:, k, 0], out_q[:, k, 1] = q1, q2
-            out_p[:, k, :] = np.stack(p, axis=-1)
+            out_q[:, k, :] = x[:, :2]
+            out_p[:, k, :] = x[:, p:p + N_MUSCLES]
             if has_delay:  # per-variant dead time: the input may change within the period
-                for s in range(self.substeps):
-                    t = (k * self.substeps + s) * dt
-                    u = []
-                    for i in range(N_MUSCLES):
-                        j = np.floor((t - dead[i]) / period + 1e-9).astype(int)
-                        u.append(np.minimum(np.where(j < 0, p0[i], cmd[np.clip(j, 0, n - 1), i]), supply))
-                    q1, q2, v1, v2, p = advance(q1, q2, v1, v2, p, u, 1)
+                t = (k * substeps + np.arange(substeps)) * dt  # the period's plant steps
+                j = np.floor((t[:, None, None] - dead[None]) / period + 1e-9).astype(int)  # (S, B, 6)
+                held = np.where(j < 0, p0[muscle], cmd[np.clip(j, 0, n - 1), muscle])
+                u_steps = np.minimum(held, supply[None])
+                for s in range(substeps):
+                    self._step(x, np.ascontiguousarray(u_steps[s]), 1)
             else:
-                u = [np.minimum(cmd[k, i], supply) for i in range(N_MUSCLES)]
-                q1, q2, v1, v2, p = advance(q1, q2, v1, v2, p, u, self.substeps)
+                self._step(x, np.ascontiguousarray(np.minimum(cmd[k][None, :], supply)), substeps)
         time_s = np.arange(n) * period
         return BatchResult(
             time_s=time_s,
