@@ -28,6 +28,10 @@ from controller.model.geometry_kernel import muscle_path
 from controller.sim.effects import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S
 
 COMPILED = not __file__.endswith(".py")
+# The effects' smoothing speeds (controller/sim/effects.py) as reciprocals: a multiplication is
+# several times cheaper than a division, and the step does sixteen of them.
+INV_HYSTERESIS_VELOCITY = 1.0 / HYSTERESIS_VELOCITY_M_S
+INV_COULOMB_VELOCITY = 1.0 / COULOMB_VELOCITY_RAD_S
 
 N_M = 6  # muscles
 # Fields of a variant's row of numbers.
@@ -113,15 +117,15 @@ def accel(par, rows, x, q1, q2, v1, v2):
         f = (a1 + y * (a3 + y * (a6 + y * a9))) + p * ((a2 + y * (a5 + y * a8)) + p * (a4 + a7 * y))
         hysteresis = par[P_HYST + i]
         if hysteresis != 0.0:  # effects.hysteresis_force_n: higher while lengthening (L_dot = -r . qd)
-            f = f + hysteresis * math.tanh(-(rh * v1 + rk * v2) / HYSTERESIS_VELOCITY_M_S)
+            f = f + hysteresis * math.tanh(-(rh * v1 + rk * v2) * INV_HYSTERESIS_VELOCITY)
         f = f if f > 0.0 else 0.0  # a PAM cannot push
         f = f * par[P_W + i]
         t1 = t1 + rh * f
         t2 = t2 + rk * f
     if par[P_C1] != 0.0:  # effects.coulomb_torque_nm: against the joint's velocity
-        t1 = t1 - par[P_C1] * math.tanh(v1 / COULOMB_VELOCITY_RAD_S)
+        t1 = t1 - par[P_C1] * math.tanh(v1 * INV_COULOMB_VELOCITY)
     if par[P_C2] != 0.0:
-        t2 = t2 - par[P_C2] * math.tanh(v2 / COULOMB_VELOCITY_RAD_S)
+        t2 = t2 - par[P_C2] * math.tanh(v2 * INV_COULOMB_VELOCITY)
     # Rigid body (controller/model/dynamics.py): qdd = M^-1 (tau - C - g).
     ka = par[P_KA]
     kb = par[P_KB]
