@@ -30,6 +30,8 @@ class OptionalBuildExt(build_ext):
             super().run()
         except Exception as error:  # no compiler, no Python headers ...
             self._skip(error)
+        if self.inplace or getattr(self, "editable_mode", False):
+            _compile_bytecode()
 
     def build_extension(self, ext) -> None:
         try:
@@ -41,6 +43,17 @@ class OptionalBuildExt(build_ext):
     def _skip(error: Exception, name: str = "kernels") -> None:
         print(f"airgait: not compiling {name} ({error}); the pure-Python kernel will run (slower, same results)",
               file=sys.stderr)
+
+
+def _compile_bytecode() -> None:
+    """Write the package's bytecode next to the sources of an editable install: where bytecode
+    writing is off (PYTHONDONTWRITEBYTECODE), Python would otherwise compile every module of
+    the project on every run (~0.15 s); it still reads the cached files, and ignores stale ones."""
+    import compileall
+
+    root = os.path.dirname(os.path.abspath(__file__))
+    for package in ("controller", "app"):
+        compileall.compile_dir(os.path.join(root, package), quiet=1)
 
 
 def extensions() -> list:

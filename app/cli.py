@@ -15,8 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
+
+# One BLAS thread unless the user says otherwise, set before numpy loads: the vectors here are
+# short, a BLAS thread pool costs ~55 ms to start, and on a loaded machine its spinning threads
+# can stall a dot product for seconds.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
 
 from controller.model.facts import CONTROLLER_NAMES, flatten_validation_error
 
