@@ -211,35 +211,44 @@ def read_log(path: str | Path) -> SessionLog:
             raise LogError(f"session log {path} repeats column(s) {', '.join(dup)}")
         known = [c for c in LOG_COLUMNS if c in header]
         index = {c: header.index(c) for c in known}
-        data: dict[str, list[float]] = {c: [] for c in known}
+        columns_i = list(index.values())
+        parsed: list[list[float]] = []  # rows of the known columns' values
+        line_nos: list[int] = []
         rows = ((n, r) for n, r in enumerate(reader, start=2) if r and any(cell.strip() for cell in r))
         pending = next(rows, None)
         while pending is not None:
             line_no, row = pending
             pending = next(rows, None)
-            # A crash can cut the last line short (and leaves no newline after it): keep what
-            # came before it. A short line anywhere else is a damaged file.
-            cut = pending is None and not _ends_with_newline(path)
             if len(row) < len(header):
+                # A crash can cut the last line short (and leaves no newline after it): keep what
+                # came before it. A short line anywhere else is a damaged file.
                 if pending is None:
                     break
                 raise LogError(f"session log {path}, line {line_no}: {len(row)} cells, the header has {len(header)}")
-            values = []
+            try:  # the common case at C speed; a bad cell is looked at below
+                parsed.append([float(row[i]) for i in columns_i])
+                line_nos.append(line_no)
+                continue
+            except ValueError:
+                pass
+            if pending is None and not _ends_with_newline(path):
+                break  # a number cut short on the last line
             for c, i in index.items():
-                cell = row[i].strip()
                 try:
-                    value = float(cell)
+                    float(row[i])
                 except ValueError:
-                    if cut:
-                        break
-                    raise LogError(f"session log {path}, line {line_no}: column {c} holds '{cell}', not a number") from None
-                if c in REQUIRED_COLUMNS and not math.isfinite(value):
-                    raise LogError(f"session log {path}, line {line_no}: column {c} is {cell}")
-                values.append(value)
-            else:
-                for c, value in zip(index, values):
-                    data[c].append(value)
-    columns = {c: np.asarray(v, dtype=float) for c, v in data.items()}
+                    raise LogError(f"session log {path}, line {line_no}: column {c} holds '{row[i].strip()}', "
+                                   "not a number") from None
+    table = np.asarray(parsed, dtype=float).reshape(len(parsed), len(index))
+    required = [j for j, c in enumerate(index) if c in REQUIRED_COLUMNS]
+    bad_rows = ~np.all(np.isfinite(table[:, required]), axis=1)
+    if np.any(bad_rows):
+        k = int(np.argmax(bad_rows))
+        j = next(j for j in required if not math.isfinite(table[k, j]))
+        c = list(index)[j]
+        raise LogError(f"session log {path}, line {line_nos[k]}: column {c} is {table[k, j]!r}")
+    data = {c: table[:, j] for j, c in enumerate(index)}
+    columns = {c: np.ascontiguousarray(v) for c, v in data.items()}
     if len(columns["time_s"]) == 0:
         raise LogError(f"session log {path} has a header but no rows")
     if np.any(np.diff(columns["time_s"]) <= 0):
