@@ -42,7 +42,7 @@ TAU_S = 0.05  # nominal regulator lag
 VENTED = [0.0] * 6
 
 # Every effect that enters the right-hand side, both joints given different values so that each
-# per-joint term is generated and a swapped index would show.
+# per-joint term is exercised and a swapped index would show.
 RHS_EFFECTS = (
     "hysteresis=15,coulomb_friction:hip=0.4,coulomb_friction:knee=0.25,passive_stiffness:hip=2.5,"
     "passive_stiffness:knee=4,muscle_weakness:knee_extensor=0.7,muscle_weakness:bi_flexor=1.2,"
