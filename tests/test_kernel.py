@@ -80,7 +80,7 @@ def models(params):
 def test_compiled_geometry_equals_pure_python(models, pure, q1, q2):
     geo, _ = pure
     rows = models["nominal"].geometry.kernel_rows
-    a, b = geometry_kernel.geometry_at(rows, 6, q1, q2), geo.geometry_at(rows, 6, q1, q2)
+    a, b = geometry_kernel.MusclePaths(rows, 6).at(q1, q2), geo.MusclePaths(rows, 6).at(q1, q2)
     assert np.allclose(np.array(a), np.array(b), rtol=0.0, atol=PURE_TOL)
     arrays = models["nominal"].geometry.evaluate(np.array([q1, 1.0]), np.array([q2, 0.2]))
     assert np.allclose(arrays.length_m[0], b[0], rtol=0.0, atol=PURE_TOL)

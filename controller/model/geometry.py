@@ -127,10 +127,17 @@ class MuscleGeometry:
             (m.origin_segment, m.origin_m, m.insertion_segment, m.insertion_m, m.rest_length_m)
             for m in self.muscles])
 
+    @cached_property
+    def _paths(self) -> geometry_kernel.MusclePaths:
+        return geometry_kernel.MusclePaths(self.kernel_rows, len(self.muscles))
+
+    def __getstate__(self) -> dict:  # pickled without the kernel object (rebuilt on use)
+        return {k: v for k, v in self.__dict__.items() if k != "_paths"}
+
     def at(self, hip_rad: float, knee_rad: float) -> GeometrySample:
         """Geometry at one posture, in plain Python floats (the control path's fast form, by the
         closed form of controller/model/geometry_kernel.py)."""
-        return GeometrySample(*geometry_kernel.geometry_at(self.kernel_rows, len(self.muscles), hip_rad, knee_rad))
+        return GeometrySample(*self._paths.at(hip_rad, knee_rad))
 
     def at_reference(self, hip_rad: float, knee_rad: float) -> GeometrySample:
         """:meth:`at` by the generic point-model kernel (readable; tests hold ``at`` to it)."""
@@ -152,7 +159,7 @@ class MuscleGeometry:
         q1, q2 = np.ascontiguousarray(th1.ravel()), np.ascontiguousarray(th2.ravel())
         n, m = q1.size, len(self.muscles)
         out = [np.empty((n, m)) for _ in range(4)]
-        geometry_kernel.geometry_fill(self.kernel_rows, m, q1, q2, *out)
+        self._paths.fill(q1, q2, *out)
         return GeometryArrays(*(a.reshape(shape + (m,)) for a in out))
 
     def evaluate_reference(self, hip_rad, knee_rad) -> GeometryArrays:

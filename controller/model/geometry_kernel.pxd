@@ -9,15 +9,18 @@ cpdef object path_rows(object thigh_length_m, object muscles)
 cpdef (double, double, double) muscle_path(const double[::1] rows, Py_ssize_t i, double c1, double s1,
                                            double c2, double s2, double c12, double s12) noexcept nogil
 
-@cython.locals(c1=double, s1=double, c2=double, s2=double, c12=double, s12=double, i=Py_ssize_t,
-               length=double, rh=double, rk=double)
-cpdef tuple geometry_at(const double[::1] rows, Py_ssize_t n, double q1, double q2)
+cdef class MusclePaths:
+    cdef const double[::1] rows
+    cdef Py_ssize_t n
 
-@cython.locals(c1=double, s1=double, c2=double, s2=double, c12=double, s12=double, i=Py_ssize_t,
-               k=Py_ssize_t, L=double, rh=double, rk=double)
-cpdef void geometry_fill(const double[::1] rows, Py_ssize_t n, const double[::1] q1, const double[::1] q2,
-                         double[:, ::1] length, double[:, ::1] contraction, double[:, ::1] r_hip,
-                         double[:, ::1] r_knee)
+    @cython.locals(rows="const double[::1]", c1=double, s1=double, c2=double, s2=double, c12=double, s12=double,
+                   i=Py_ssize_t, length=double, rh=double, rk=double)
+    cpdef tuple at(self, double q1, double q2)
+
+    @cython.locals(rows="const double[::1]", c1=double, s1=double, c2=double, s2=double, c12=double, s12=double,
+                   i=Py_ssize_t, k=Py_ssize_t, L=double, rh=double, rk=double)
+    cpdef void fill(self, const double[::1] q1, const double[::1] q2, double[:, ::1] length,
+                    double[:, ::1] contraction, double[:, ::1] r_hip, double[:, ::1] r_knee)
 
 # Layout constants: C integers in the compiled module (used inside nogil code).
 cdef Py_ssize_t ROW, R_KIND, R_INV_REST, R_K

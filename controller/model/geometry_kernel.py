@@ -86,40 +86,50 @@ def muscle_path(rows, i, c1, s1, c2, s2, c12, s12):
             (rows[r + 11] * s2 - rows[r + 12] * c2 + w) * inv)
 
 
-def geometry_at(rows, n, q1, q2):
-    """The geometry of the ``n`` muscles at one posture: four tuples (lengths [m], contractions,
-    hip and knee moment arms [m])."""
-    c1 = math.cos(q1)
-    s1 = math.sin(q1)
-    c12 = math.cos(q1 + q2)
-    s12 = math.sin(q1 + q2)
-    c2 = c12 * c1 + s12 * s1
-    s2 = s12 * c1 - c12 * s1
-    lengths = []
-    contractions = []
-    hips = []
-    knees = []
-    for i in range(n):
-        length, rh, rk = muscle_path(rows, i, c1, s1, c2, s2, c12, s12)
-        lengths.append(length)
-        contractions.append(1.0 - length * rows[ROW * i + R_INV_REST])
-        hips.append(rh)
-        knees.append(rk)
-    return tuple(lengths), tuple(contractions), tuple(hips), tuple(knees)
+class MusclePaths:
+    """The paths of ``n`` muscles from the rows of :func:`path_rows`, for one posture at a time
+    (:meth:`at`) or many (:meth:`fill`). Compiled, it holds the rows as a C array view: a call
+    costs no conversion of its arguments."""
 
+    def __init__(self, rows, n):
+        self.rows = rows
+        self.n = n
 
-def geometry_fill(rows, n, q1, q2, length, contraction, r_hip, r_knee):
-    """:func:`geometry_at` for postures ``q1[k], q2[k]``, into rows of (K, n) arrays."""
-    for k in range(q1.shape[0]):
-        c1 = math.cos(q1[k])
-        s1 = math.sin(q1[k])
-        c12 = math.cos(q1[k] + q2[k])
-        s12 = math.sin(q1[k] + q2[k])
+    def at(self, q1, q2):
+        """The geometry at one posture: four tuples (lengths [m], contractions, hip and knee
+        moment arms [m])."""
+        rows = self.rows
+        c1 = math.cos(q1)
+        s1 = math.sin(q1)
+        c12 = math.cos(q1 + q2)
+        s12 = math.sin(q1 + q2)
         c2 = c12 * c1 + s12 * s1
         s2 = s12 * c1 - c12 * s1
-        for i in range(n):
-            L, rh, rk = muscle_path(rows, i, c1, s1, c2, s2, c12, s12)
-            length[k, i] = L
-            contraction[k, i] = 1.0 - L * rows[ROW * i + R_INV_REST]
-            r_hip[k, i] = rh
-            r_knee[k, i] = rk
+        lengths = []
+        contractions = []
+        hips = []
+        knees = []
+        for i in range(self.n):
+            length, rh, rk = muscle_path(rows, i, c1, s1, c2, s2, c12, s12)
+            lengths.append(length)
+            contractions.append(1.0 - length * rows[ROW * i + R_INV_REST])
+            hips.append(rh)
+            knees.append(rk)
+        return tuple(lengths), tuple(contractions), tuple(hips), tuple(knees)
+
+    def fill(self, q1, q2, length, contraction, r_hip, r_knee):
+        """:meth:`at` for postures ``q1[k], q2[k]``, into rows of (K, n) arrays."""
+        rows = self.rows
+        for k in range(q1.shape[0]):
+            c1 = math.cos(q1[k])
+            s1 = math.sin(q1[k])
+            c12 = math.cos(q1[k] + q2[k])
+            s12 = math.sin(q1[k] + q2[k])
+            c2 = c12 * c1 + s12 * s1
+            s2 = s12 * c1 - c12 * s1
+            for i in range(self.n):
+                L, rh, rk = muscle_path(rows, i, c1, s1, c2, s2, c12, s12)
+                length[k, i] = L
+                contraction[k, i] = 1.0 - L * rows[ROW * i + R_INV_REST]
+                r_hip[k, i] = rh
+                r_knee[k, i] = rk

@@ -32,6 +32,11 @@ cpdef (double, double) held_apply(int case, double z1, double z2, double m11, do
 cpdef void step(const double[::1] par, const double[::1] rows, double[::1] x, const double[::1] u,
                 Py_ssize_t n) noexcept nogil
 
+cdef class Rig:
+    cdef const double[::1] par, rows, u
+    cdef double[::1] x
+    cpdef void advance(self, Py_ssize_t n)
+
 @cython.locals(b=Py_ssize_t)
 cpdef void step_batch(const double[:, ::1] par, const double[::1] rows, double[:, ::1] x,
                       const double[:, ::1] u, Py_ssize_t n) noexcept nogil

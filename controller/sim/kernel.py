@@ -250,6 +250,21 @@ def step(par, rows, x, u, n):
     x[S_V2] = v2
 
 
+class Rig:
+    """One variant's numbers, the muscle paths, its state row and its input row, held together so
+    that :meth:`advance` (called once per control period) costs no conversion of arrays."""
+
+    def __init__(self, par, rows, x, u):
+        self.par = par
+        self.rows = rows
+        self.x = x
+        self.u = u
+
+    def advance(self, n):
+        """:func:`step` ``n`` times, in place on the state row (read ``x``, set ``u`` between calls)."""
+        step(self.par, self.rows, self.x, self.u, n)
+
+
 def step_batch(par, rows, x, u, n):
     """:func:`step` for every variant ``b``: rows ``par[b]``, ``x[b]``, ``u[b]`` of 2-D arrays."""
     for b in range(x.shape[0]):

@@ -242,6 +242,7 @@ class Plant:
         self._rows = model.geometry.kernel_rows
         self._x = array("d", [0.0] * kernel.STATE_SIZE)
         self._u = array("d", [0.0] * N_MUSCLES)
+        self._rig = kernel.Rig(self._par, self._rows, self._x, self._u)
         self._delay_steps = tuple(d / self.dt_s for d in model.dead_time_s)
         self._has_delay = any(d > 0.0 for d in model.dead_time_s)
         self._rng = np.random.default_rng(seed)
@@ -302,12 +303,12 @@ class Plant:
             for _ in range(steps):
                 for i, value in enumerate(self._regulator_input()):
                     u[i] = value if value < supply else supply
-                kernel.step(self._par, self._rows, x, u, 1)
+                self._rig.advance(1)
                 self._step_index += 1
         else:
             for i, value in enumerate(self._command):
                 u[i] = value if value < supply else supply
-            kernel.step(self._par, self._rows, x, u, steps)
+            self._rig.advance(steps)
             self._step_index += steps
         st.hip_rad, st.knee_rad, st.hip_rad_s, st.knee_rad_s = x[0], x[1], x[2], x[3]
         st.pressure_mpa = x[kernel.STATE_PRESSURE:kernel.STATE_PRESSURE + N_MUSCLES].tolist()
