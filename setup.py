@@ -18,7 +18,7 @@ import sys
 from setuptools import setup
 from setuptools.command.build_ext import build_ext
 
-KERNELS = ["controller/model/geometry_kernel.py", "controller/sim/kernel.py"]
+KERNELS = ["controller/model/geometry_kernel.py", "controller/model/pam_kernel.py", "controller/sim/kernel.py"]
 C_FLAGS = ["-O2", "-ffp-contract=off", "-fno-fast-math"]
 
 

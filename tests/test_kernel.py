@@ -22,6 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import controller.model.geometry_kernel as geometry_kernel
+import controller.model.pam_kernel as pam_kernel
 import controller.sim.kernel as kernel
 import controller.sim.plant as plant_module
 from controller.control.controllers import make_controller
@@ -67,6 +68,29 @@ def pure():
                     {"controller.model.geometry_kernel": geo})
     assert not geo.COMPILED and not ker.COMPILED and ker.muscle_path is geo.muscle_path
     return geo, ker
+
+
+@pytest.fixture(scope="module")
+def pure_pam():
+    if not pam_kernel.COMPILED:
+        pytest.skip("the PAM kernel is not compiled here (no compiler at install): nothing to compare")
+    root = Path(pam_kernel.__file__).resolve().parents[2]
+    return load_pure("airgait_pure_pam_kernel", root / "controller/model/pam_kernel.py")
+
+
+@settings(max_examples=300, deadline=None)
+@given(force=st.one_of(st.floats(-50.0, 2000.0), st.sampled_from([0.0, float("nan"), float("inf"), 1e308])),
+       y=st.one_of(st.floats(-0.2, 0.5), st.sampled_from([0.0, 0.3, float("nan"), -float("inf"), 1e200])))
+def test_compiled_pam_inverse_equals_pure_python(params, pure_pam, force, y):
+    from controller.model.pam import PamModel
+
+    pam = PamModel.from_params(params)
+    args = (pam.coefficients, pam.pressure_min_mpa, pam.pressure_max_mpa, pam.contraction_max)
+    fast, slow = pam_kernel.PamKernel(*args), pure_pam.PamKernel(*args)
+    assert fast.pressure_for_force(force, y) == slow.pressure_for_force(force, y)
+    if math.isfinite(y):
+        assert fast.force_bounds(y) == slow.force_bounds(y)
+        assert fast.physical_branch(y) == slow.physical_branch(y)
 
 
 @pytest.fixture(scope="module")

@@ -22,18 +22,20 @@ Every input has a defined answer inside the commanded pressure range, together w
   polynomial overflows). The minimum pressure (vent) is returned.
 * ``EXTRAPOLATED``: the contraction lies outside the characterized range [0, y_max].
 
-Scalar functions are plain Python (they sit on the control path); ``*_array`` functions are
-the same mathematics vectorized with numpy. Tests hold the two to each other.
+Scalar functions (they sit on the control path) run controller/model/pam_kernel.py: plain
+Python, compiled at install when a C compiler is there; ``*_array`` functions are the same
+mathematics vectorized with numpy. Tests hold the two to each other.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import IntFlag
+from functools import cached_property
 
 import numpy as np
 
+from controller.model.pam_kernel import PamKernel
 from controller.model.params import OrthosisParams
 
 
@@ -71,17 +73,21 @@ class PamModel:
             contraction_max=params.pam.characterized_contraction_max,
         )
 
+    @cached_property
+    def _scalar(self) -> PamKernel:
+        return PamKernel(self.coefficients, self.pressure_min_mpa, self.pressure_max_mpa, self.contraction_max)
+
+    def __getstate__(self) -> dict:  # pickled without the kernel object (rebuilt on use)
+        return {k: v for k, v in self.__dict__.items() if k != "_scalar"}
+
     # ----------------------------------------------------------------- force model
     def polynomial_n(self, pressure_mpa: float, contraction: float) -> float:
         """The raw fitted polynomial F(x, y) (may be negative; not clamped)."""
-        a1, a2, a3, a4, a5, a6, a7, a8, a9 = self.coefficients
-        x, y = pressure_mpa, contraction
-        return (a1 + y * (a3 + y * (a6 + y * a9))) + x * ((a2 + y * (a5 + y * a8)) + x * (a4 + a7 * y))
+        return self._scalar.polynomial(pressure_mpa, contraction)
 
     def force_n(self, pressure_mpa: float, contraction: float) -> float:
         """Model force [N] of a muscle at a pressure and contraction; never negative."""
-        f = self.polynomial_n(pressure_mpa, contraction)
-        return f if f > 0.0 else 0.0
+        return self._scalar.force(pressure_mpa, contraction)
 
     def force_array(self, pressure_mpa, contraction) -> np.ndarray:
         a1, a2, a3, a4, a5, a6, a7, a8, a9 = self.coefficients
@@ -97,33 +103,13 @@ class PamModel:
         return 2.0 * (a4 + a7 * y) * pressure_mpa + (a2 + y * (a5 + y * a8))
 
     # --------------------------------------------------------------- branch limits
-    def _branch(self, a: float, b: float) -> tuple[float, float]:
-        lo, hi = self.pressure_min_mpa, self.pressure_max_mpa
-        if a > 0.0:  # convex: rising above the vertex
-            v = -b / (2.0 * a)
-            return (lo if v < lo else (hi if v > hi else v)), hi
-        if a < 0.0:  # concave: rising below the vertex
-            v = -b / (2.0 * a)
-            return lo, (lo if v < lo else (hi if v > hi else v))
-        return (lo, hi) if b >= 0.0 else (lo, lo)
-
     def physical_branch_mpa(self, contraction: float) -> tuple[float, float]:
         """Pressure interval within the commanded range on which force rises with pressure."""
-        _, a2, _, a4, a5, _, a7, a8, _ = self.coefficients
-        y = contraction
-        return self._branch(a4 + a7 * y, a2 + y * (a5 + y * a8))
+        return self._scalar.physical_branch(contraction)
 
     def force_bounds_n(self, contraction: float) -> tuple[float, float]:
         """Least and greatest force [N] the muscle can give at a contraction (physical branch)."""
-        a1, a2, a3, a4, a5, a6, a7, a8, a9 = self.coefficients
-        y = contraction
-        a = a4 + a7 * y
-        b = a2 + y * (a5 + y * a8)
-        c = a1 + y * (a3 + y * (a6 + y * a9))
-        xs, xe = self._branch(a, b)
-        fs = c + xs * (b + xs * a)
-        fe = c + xe * (b + xe * a)
-        return (fs if fs > 0.0 else 0.0), (fe if fe > 0.0 else 0.0)
+        return self._scalar.force_bounds(contraction)
 
     def force_bounds_array(self, contraction) -> tuple[np.ndarray, np.ndarray]:
         xs, xe = self._branch_array(np.asarray(contraction, dtype=float))
@@ -146,49 +132,7 @@ class PamModel:
 
         Always returns a finite pressure within [pressure_min_mpa, pressure_max_mpa].
         """
-        a1, a2, a3, a4, a5, a6, a7, a8, a9 = self.coefficients
-        lo, hi = self.pressure_min_mpa, self.pressure_max_mpa
-        y = contraction
-        if not (-1e300 < y < 1e300) or force_n != force_n:  # NaN or infinite
-            return lo, _INVALID
-        flags = _EXTRAP if (y < 0.0 or y > self.contraction_max) else 0
-        a = a4 + a7 * y
-        b = a2 + y * (a5 + y * a8)
-        c0 = a1 + y * (a3 + y * (a6 + y * a9))
-        if not (abs(a) < math.inf and abs(b) < math.inf and abs(c0) < math.inf):
-            return lo, _INVALID  # a contraction so large that the polynomial overflows
-        c = c0 - force_n
-        # Fast path: the "+" root (dF/dx = +sqrt(D) >= 0) lies in the commanded range.
-        if force_n > 0.0:
-            d = b * b - 4.0 * a * c
-            if 0.0 <= d < math.inf:  # an overflowed discriminant (huge force) is no root
-                s = math.sqrt(d)
-                if b >= 0.0:
-                    den = b + s
-                    x = -2.0 * c / den if den > 0.0 else -1.0
-                else:
-                    x = (s - b) / (2.0 * a) if a > 0.0 else -1.0
-                if lo <= x <= hi:
-                    return x, flags
-        # Out of the fast path: compare with the reachable force interval on the branch.
-        xs, xe = self.physical_branch_mpa(y)
-        fs = self.force_n(xs, y)
-        if force_n <= fs:
-            return xs, flags | (_BELOW if force_n < fs else 0)
-        fe = self.force_n(xe, y)
-        if force_n >= fe:
-            return xe, flags | (_ABOVE if force_n > fe else 0)
-        # Reachable but the fast formula missed (rounding at an interval end): bisect the
-        # monotone branch, a handful of steps to machine precision.
-        for _ in range(80):
-            mid = 0.5 * (xs + xe)
-            if self.polynomial_n(mid, y) < force_n:
-                xs = mid
-            else:
-                xe = mid
-            if xe - xs <= 1e-15:
-                break
-        return 0.5 * (xs + xe), flags
+        return self._scalar.pressure_for_force(force_n, contraction)
 
     def pressure_for_force_array(self, force_n, contraction) -> tuple[np.ndarray, np.ndarray]:
         """Vectorized :meth:`pressure_for_force`: (pressure_mpa, flags) arrays.
