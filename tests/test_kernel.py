@@ -1,8 +1,8 @@
-"""The one plant kernel (controller/sim/kernel.py, controller/model/geometry_kernel.py).
+"""The one plant kernel (controller/sim/kernel.py; model/geometry_kernel.py, model/pam_kernel.py).
 
-1. Compiled and pure Python are the same file: where the kernels were compiled at install, the
-   .py sources loaded as plain Python give the same numbers (geometry, right-hand side, steps
-   through end-stop contacts, batches) to 1e-12.
+1. Compiled and pure Python are the same files: where the kernels were compiled at install, the
+   .py sources loaded as plain Python give the same numbers (geometry, PAM inverse, steps through
+   end-stop contacts, batches) to 1e-12.
 2. Closed-loop sessions on the kernel equal sessions on a readable reference plant written here
    (the model-core right-hand side, the documented integrator, the stop contact solved from the
    mass matrix) to 1e-9 rad, for several trajectories, controllers and effects.
