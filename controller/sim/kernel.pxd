@@ -9,6 +9,9 @@ cdef Py_ssize_t N_M, P_DT, P_AF, P_AH, P_HYST, P_W, P_B1, P_B2, P_K1, P_K2, P_C1
 cdef Py_ssize_t P_KA, P_KB, P_KC, P_KG1, P_KG2, P_LO1, P_HI1, P_LO2, P_HI2, P_RK4, P_PAM
 cdef Py_ssize_t S_Q1, S_Q2, S_V1, S_V2, S_P, S_PM
 
+@cython.locals(e=double, t=double)
+cpdef double smooth_sign(double x) noexcept nogil
+
 @cython.locals(c1=double, s1=double, c2=double, s2=double, c12=double, s12=double, t1=double, t2=double,
                a1=double, a2=double, a3=double, a4=double, a5=double, a6=double, a7=double, a8=double,
                a9=double, i=Py_ssize_t, length=double, rh=double, rk=double, y=double, p=double, f=double,

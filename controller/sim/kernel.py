@@ -83,6 +83,15 @@ def pack_numbers(dt_s, lag_step, lag_half_step, hysteresis_n, force_factor, damp
     return row
 
 
+def smooth_sign(x):
+    """tanh(x), the effects' smoothing (controller/sim/effects.py), as sign(x) (1 - e) / (1 + e)
+    with e = exp(-2 |x|) (which never overflows): the same function to an absolute 2e-16, at
+    half the cost of libm's tanh (the step takes sixteen)."""
+    e = math.exp(-2.0 * abs(x))
+    t = (1.0 - e) / (1.0 + e)
+    return t if x >= 0.0 else -t
+
+
 def accel(par, rows, x, q1, q2, v1, v2):
     """Joint accelerations (hip, knee) [rad/s^2] at a state under the pressures ``x[S_PM:]``,
     with the stop reactions ``(a1u, a2u, a1, a2)``: the first two without them (free leg), the
@@ -117,15 +126,15 @@ def accel(par, rows, x, q1, q2, v1, v2):
         f = (a1 + y * (a3 + y * (a6 + y * a9))) + p * ((a2 + y * (a5 + y * a8)) + p * (a4 + a7 * y))
         hysteresis = par[P_HYST + i]
         if hysteresis != 0.0:  # effects.hysteresis_force_n: higher while lengthening (L_dot = -r . qd)
-            f = f + hysteresis * math.tanh(-(rh * v1 + rk * v2) * INV_HYSTERESIS_VELOCITY)
+            f = f + hysteresis * smooth_sign(-(rh * v1 + rk * v2) * INV_HYSTERESIS_VELOCITY)
         f = f if f > 0.0 else 0.0  # a PAM cannot push
         f = f * par[P_W + i]
         t1 = t1 + rh * f
         t2 = t2 + rk * f
     if par[P_C1] != 0.0:  # effects.coulomb_torque_nm: against the joint's velocity
-        t1 = t1 - par[P_C1] * math.tanh(v1 * INV_COULOMB_VELOCITY)
+        t1 = t1 - par[P_C1] * smooth_sign(v1 * INV_COULOMB_VELOCITY)
     if par[P_C2] != 0.0:
-        t2 = t2 - par[P_C2] * math.tanh(v2 * INV_COULOMB_VELOCITY)
+        t2 = t2 - par[P_C2] * smooth_sign(v2 * INV_COULOMB_VELOCITY)
     # Rigid body (controller/model/dynamics.py): qdd = M^-1 (tau - C - g).
     ka = par[P_KA]
     kb = par[P_KB]
