@@ -107,7 +107,7 @@ def kernel_step_ns(module, effects: str, steps: int = 20000) -> float:
     u = array("d", [0.1 + 0.02 * math.sin(k) for k in range(6)])
 
     def run():
-        x = array("d", [1.5, 0.5, 0.3, -0.2, 0.1, 0.1, 0.1, 0.12, 0.1, 0.1] + [0.0] * 6)
+        x = array("d", [1.5, 0.5, 0.3, -0.2, 0.1, 0.1, 0.1, 0.12, 0.1, 0.1] + [0.0] * (module.STATE_SIZE - 10))
         module.step(par, rows, x, u, steps)
 
     return statistics.median(timeit.repeat(run, number=1, repeat=7)) / steps * 1e9

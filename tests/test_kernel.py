@@ -66,7 +66,7 @@ def pure():
     geo = load_pure("airgait_pure_geometry_kernel", root / "controller/model/geometry_kernel.py")
     ker = load_pure("airgait_pure_kernel", root / "controller/sim/kernel.py",
                     {"controller.model.geometry_kernel": geo})
-    assert not geo.COMPILED and not ker.COMPILED and ker.muscle_path is geo.muscle_path
+    assert not geo.COMPILED and not ker.COMPILED and ker.paths_into is geo.paths_into
     return geo, ker
 
 
@@ -124,7 +124,7 @@ def test_compiled_steps_equal_pure_python_through_stop_contacts(models, pure, wh
     model = dataclasses.replace(models[which], integrator=integrator)
     par = array("d", model.kernel_numbers(1e-3)[0])
     rows = model.geometry.kernel_rows
-    xs = [array("d", [q1, q2, v1, v2, *p] + [0.0] * 6) for _ in range(2)]
+    xs = [array("d", [q1, q2, v1, v2, *p] + [0.0] * (kernel.STATE_SIZE - 10)) for _ in range(2)]
     for _ in range(4):
         kernel.step(par, rows, xs[0], array("d", u), 50)
         ker.step(list(par), rows, xs[1], list(u), 50)

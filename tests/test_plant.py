@@ -78,7 +78,7 @@ def kernel_accel(model, q1, q2, v1, v2, p, dt_s=1e-3):
     """The kernel's right-hand side for one rig (without stop reactions: the free leg's)."""
     numbers = model.kernel_numbers(dt_s)
     x = array("d", [0.0] * kernel.STATE_SIZE)
-    x[kernel.STATE_SIZE - 6:] = array("d", p)  # the mid-step pressures the right-hand side reads
+    x[kernel.STATE_MID_PRESSURE:kernel.STATE_MID_PRESSURE + 6] = array("d", p)  # what the right-hand side reads
     out = []
     for row in numbers:
         out.append(kernel.accel(array("d", row), model.geometry.kernel_rows, x, q1, q2, v1, v2)[:2])
@@ -86,7 +86,7 @@ def kernel_accel(model, q1, q2, v1, v2, p, dt_s=1e-3):
 
 
 def kernel_step(model, dt_s, q1, q2, v1, v2, p, u, n):
-    x = array("d", [q1, q2, v1, v2, *p] + [0.0] * 6)
+    x = array("d", [q1, q2, v1, v2, *p] + [0.0] * (kernel.STATE_SIZE - 10))
     kernel.step(array("d", model.kernel_numbers(dt_s)[0]), model.geometry.kernel_rows, x, array("d", u), n)
     return x[0], x[1], x[2], x[3], list(x[4:10])
 

@@ -9,6 +9,10 @@ cpdef object path_rows(object thigh_length_m, object muscles)
 cpdef (double, double, double) muscle_path(const double[::1] rows, Py_ssize_t i, double c1, double s1,
                                            double c2, double s2, double c12, double s12) noexcept nogil
 
+@cython.locals(i=Py_ssize_t, length=double, rh=double, rk=double)
+cpdef void paths_into(const double[::1] rows, Py_ssize_t n, double c1, double s1, double c2, double s2, double c12,
+                      double s12, double[::1] out, Py_ssize_t at) noexcept nogil
+
 cdef class MusclePaths:
     cdef const double[::1] rows
     cdef Py_ssize_t n

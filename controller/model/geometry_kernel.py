@@ -86,6 +86,16 @@ def muscle_path(rows, i, c1, s1, c2, s2, c12, s12):
             (rows[r + 11] * s2 - rows[r + 12] * c2 + w) * inv)
 
 
+def paths_into(rows, n, c1, s1, c2, s2, c12, s12, out, at):
+    """:func:`muscle_path` of the ``n`` muscles into ``out[at + 3 i : at + 3 i + 3]``: one call
+    for all six (the plant kernel's right-hand side)."""
+    for i in range(n):
+        length, rh, rk = muscle_path(rows, i, c1, s1, c2, s2, c12, s12)
+        out[at + 3 * i] = length
+        out[at + 3 * i + 1] = rh
+        out[at + 3 * i + 2] = rk
+
+
 class MusclePaths:
     """The paths of ``n`` muscles from the rows of :func:`path_rows`, for one posture at a time
     (:meth:`at`) or many (:meth:`fill`). Compiled, it holds the rows as a C array view: a call

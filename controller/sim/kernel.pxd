@@ -2,12 +2,12 @@
 # only declares). Built by setup.py when a C compiler is present.
 import cython
 from libc cimport math
-from controller.model.geometry_kernel cimport muscle_path
+from controller.model.geometry_kernel cimport paths_into
 
 cdef double HANGING_HIP_RAD, INV_HYSTERESIS_VELOCITY, INV_COULOMB_VELOCITY
 cdef Py_ssize_t N_M, P_DT, P_AF, P_AH, P_HYST, P_W, P_B1, P_B2, P_K1, P_K2, P_C1, P_C2
 cdef Py_ssize_t P_KA, P_KB, P_KC, P_KG1, P_KG2, P_LO1, P_HI1, P_LO2, P_HI2, P_RK4, P_PAM
-cdef Py_ssize_t S_Q1, S_Q2, S_V1, S_V2, S_P, S_PM
+cdef Py_ssize_t S_Q1, S_Q2, S_V1, S_V2, S_P, S_PM, S_G
 
 @cython.locals(e=double, t=double)
 cpdef double smooth_sign(double x) noexcept nogil

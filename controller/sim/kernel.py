@@ -17,14 +17,14 @@ points into this file either way.
 
 Numbers of one rig variant: a flat row of ``N_PAR`` floats (:func:`~controller.sim.plant.
 PlantModel` fills it, ``P_*`` name the fields). State of one variant: a row of ``N_STATE``
-floats: q1, q2, v1, v2 [rad, rad/s], the six regulator outputs [MPa], then six slots the step
-uses for the mid-step pressures.
+floats: q1, q2, v1, v2 [rad, rad/s], the six regulator outputs [MPa], then scratch slots: the
+mid-step pressures, the muscle paths.
 """
 
 import math
 
 from controller.model.facts import HANGING_HIP_RAD
-from controller.model.geometry_kernel import muscle_path
+from controller.model.geometry_kernel import paths_into
 from controller.sim.effects import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S
 
 COMPILED = not __file__.endswith(".py")
@@ -52,10 +52,12 @@ N_PAR = 50
 S_Q1, S_Q2, S_V1, S_V2 = 0, 1, 2, 3
 S_P = 4  # 6: regulator outputs [MPa]
 S_PM = 10  # 6: mid-step pressures (the step's scratch)
-N_STATE = 16
+S_G = 16  # 18: length, hip and knee moment arm of each muscle (the right-hand side's scratch)
+N_STATE = 34
 # The same, for Python code (the names above are C constants in the compiled module).
 STATE_SIZE = N_STATE
 STATE_PRESSURE = S_P
+STATE_MID_PRESSURE = S_PM
 
 
 def pack_numbers(dt_s, lag_step, lag_half_step, hysteresis_n, force_factor, damping, stiffness, coulomb,
@@ -118,8 +120,11 @@ def accel(par, rows, x, q1, q2, v1, v2):
     a7 = par[P_PAM + 6]
     a8 = par[P_PAM + 7]
     a9 = par[P_PAM + 8]
+    paths_into(rows, N_M, c1, s1, c2, s2, c12, s12, x, S_G)
     for i in range(N_M):
-        length, rh, rk = muscle_path(rows, i, c1, s1, c2, s2, c12, s12)
+        length = x[S_G + 3 * i]
+        rh = x[S_G + 3 * i + 1]
+        rk = x[S_G + 3 * i + 2]
         y = 1.0 - length * rows[16 * i + 1]  # contraction (geometry_kernel: ROW = 16, R_INV_REST = 1)
         p = x[S_PM + i]
         # PAM polynomial (controller/model/pam.py), grouped by powers of the pressure.
