@@ -11,12 +11,12 @@ It is plain Python in a C-friendly subset: floats and ints, flat arrays indexed 
 below, one function per concern, no objects in the loops. ``kernel.pxd`` beside it gives the
 types with which Cython compiles this same file at install when a C compiler is there (setup.py;
 no fast-math, no fused multiply-add, so both agree to the last bits that libm allows). Without a
-compiler the file runs as Python: slower, same results (tests/test_plant.py holds the two to
-each other and to the readable model). :data:`COMPILED` says which is running. A traceback
-points into this file either way.
+compiler the file runs as Python: slower, same results (tests/test_kernel.py holds the two to
+each other, tests/test_plant.py both to the readable model). :data:`COMPILED` says which is
+running. A traceback points into this file either way.
 
-Numbers of one rig variant: a flat row of ``N_PAR`` floats (:func:`~controller.sim.plant.
-PlantModel` fills it, ``P_*`` name the fields). State of one variant: a row of ``N_STATE``
+Numbers of one rig variant: a flat row of ``N_PAR`` floats (:func:`pack_numbers`, from
+:meth:`~controller.sim.plant.PlantModel.kernel_numbers`; ``P_*`` name the fields). State of one variant: a row of ``N_STATE``
 floats: q1, q2, v1, v2 [rad, rad/s], the six regulator outputs [MPa], then scratch slots: the
 mid-step pressures, the muscle paths.
 """
