@@ -289,3 +289,13 @@ def test_open_loop_onto_the_end_stops_on_the_kernel_is_the_one_on_the_readable_p
         assert np.sum(runs[0][:, 0] == lo1) > 20  # and on the thigh's
     assert np.abs(runs[0][:, :2] - runs[1][:, :2]).max() <= SESSION_TOL_RAD
     assert np.abs(runs[0][:, 2:] - runs[1][:, 2:]).max() <= 1e-6  # velocities [rad/s]
+
+
+@pytest.mark.parametrize("module", [kernel, geometry_kernel, pam_kernel])
+def test_a_compiled_kernel_is_built_from_its_current_source(module):
+    """An in-place build does not follow edits of the .py: a stale extension would run old code."""
+    if not module.COMPILED:
+        pytest.skip(f"{module.__name__} runs as plain Python here")
+    compiled, source = Path(module.__file__), Path(module.__file__).with_name(module.__name__.rsplit(".", 1)[1] + ".py")
+    assert compiled.stat().st_mtime >= source.stat().st_mtime, (
+        f"{compiled.name} is older than {source.name}: rebuild with `pip install -e .`")
