@@ -28,11 +28,16 @@ class ReplayResult:
 def initial_state(log: SessionLog, window: int = 10) -> tuple[float, float, float, float]:
     """Posture and velocity at the first row: a straight-line fit over the first samples
     (the potentiometer noise would make a two-point difference useless)."""
-    n = min(window, len(log))
-    t = log.time_s[:n]
+    return initial_state_arrays(log.time_s, np.stack([log["hip_rad"], log["knee_rad"]], axis=1), window)
+
+
+def initial_state_arrays(time_s: np.ndarray, angles_rad: np.ndarray, window: int = 10) -> tuple[float, float, float, float]:
+    """:func:`initial_state` on arrays: ``angles_rad`` (N, 2) measured hip and knee."""
+    n = min(window, len(time_s))
+    t = time_s[:n]
     out = []
-    for name in ("hip_rad", "knee_rad"):
-        y = log[name][:n]
+    for j in range(2):
+        y = angles_rad[:n, j]
         if n >= 2:
             slope, intercept = np.polyfit(t - t[0], y, 1)
         else:

@@ -80,6 +80,9 @@ class Controller(ABC):
         """Pressures for a reference sample, given the latest measurement. No side effects."""
 
     def step(self, ref: RefSample, meas: Measurement) -> ControlOutput:
+        o1, o2 = self.model.params.effects.sensor_offset_rad
+        if o1 or o2:  # a diagnosed sensor offset: the controller works on the true angles
+            meas = meas._replace(hip_rad=meas.hip_rad - o1, knee_rad=meas.knee_rad - o2)
         self.observe(meas)
         return self.compute(ref, meas)
 
@@ -96,9 +99,17 @@ class Controller(ABC):
         """(ID hip, ID knee, hip + nominal damping, knee + nominal damping) [N m]."""
         t1, t2 = self.model.dynamics.inverse(*ref)
         b1, b2 = self.model.damping_nms_per_rad
-        return t1, t2, t1 + b1 * ref.hip_rad_s, t2 + b2 * ref.knee_rad_s
+        n1, n2 = t1 + b1 * ref.hip_rad_s, t2 + b2 * ref.knee_rad_s
+        if self.model.has_effects:  # a diagnosed model: the muscles also overcome friction and springs
+            p1, p2 = self.model.passive_torque_nm(ref.hip_rad, ref.knee_rad, ref.hip_rad_s, ref.knee_rad_s)
+            n1, n2 = n1 - p1, n2 - p2
+        return t1, t2, n1, n2
 
-    def _pressures(self, forces: Sequence[float], contraction: Sequence[float]) -> tuple[tuple, tuple]:
+    def _pressures(self, forces: Sequence[float], contraction: Sequence[float], geometry=None,
+                   ref: RefSample | None = None) -> tuple[tuple, tuple]:
+        if geometry is not None and ref is not None and self.model.has_effects:
+            forces = self.model.commanded_forces_n(forces, geometry.moment_arm_hip_m, geometry.moment_arm_knee_m,
+                                                   ref.hip_rad_s, ref.knee_rad_s)
         inv = self.model.pam.pressure_for_force
         out = [inv(f, y) for f, y in zip(forces, contraction)]
         return tuple(p for p, _ in out), tuple(fl for _, fl in out)
@@ -132,7 +143,7 @@ class PaperController(Controller):
         f_hip_ext, f_hip_flex = _pair_forces(t1, rh[HIP_EXTENSOR], rh[HIP_FLEXOR], base)
         f_knee_flex, f_knee_ext = _pair_forces(t2, rk[KNEE_FLEXOR], rk[KNEE_EXTENSOR], base)
         forces = (f_hip_flex, f_hip_ext, f_knee_flex, f_knee_ext, base, base)
-        pressures, flags = self._pressures(forces, g.contraction)
+        pressures, flags = self._pressures(forces, g.contraction, g, ref)
         return ControlOutput(pressures, forces, flags, (id1, id2))
 
 
@@ -222,12 +233,12 @@ class AllocationController(Controller):
             [b[1] for b in bounds],
             self.base_force_n,
         )
-        return forces, g.contraction
+        return forces, g
 
     def compute(self, ref: RefSample, meas: Measurement) -> ControlOutput:
         id1, id2, t1, t2 = self._feedforward_torque(ref)
-        forces, contraction = self._allocate((t1, t2), ref)
-        pressures, flags = self._pressures(forces, contraction)
+        forces, g = self._allocate((t1, t2), ref)
+        pressures, flags = self._pressures(forces, g.contraction, g, ref)
         return ControlOutput(pressures, forces, flags, (id1, id2))
 
 
@@ -298,8 +309,11 @@ class FeedbackController(AllocationController):
         b1, b2 = self.model.damping_nms_per_rad
         t1 += b1 * v1
         t2 += b2 * v2
-        forces, contraction = self._allocate((t1, t2), ref)
-        pressures, flags = self._pressures(forces, contraction)
+        if self.model.has_effects:
+            p1, p2 = self.model.passive_torque_nm(q1, q2, v1, v2)
+            t1, t2 = t1 - p1, t2 - p2
+        forces, g = self._allocate((t1, t2), ref)
+        pressures, flags = self._pressures(forces, g.contraction, g, ref)
         id1, id2 = dyn.inverse(*ref)
         return ControlOutput(pressures, forces, flags, (id1, id2))
 
@@ -337,6 +351,10 @@ class LagCompensated(Controller):
         self.inner = inner
         self.trajectory = trajectory
         self.time_constant_s = pn.time_constant_s if time_constant_s is None else float(time_constant_s)
+        # Per-muscle lags of a diagnosed model ([effects] time_constant_s), else one for all.
+        per_muscle = inner.model.params.effects.time_constant_s
+        self.time_constants_s = (tuple(per_muscle) if per_muscle is not None and time_constant_s is None
+                                 else (self.time_constant_s,) * N_MUSCLES)
         self.dead_time_s = pn.dead_time_s if dead_time_s is None else float(dead_time_s)
         self.step_s = float(step_s)
         self.velocity = VelocityEstimator(inner.model.params.control.velocity_filter_hz
@@ -361,8 +379,8 @@ class LagCompensated(Controller):
         d, h = self.dead_time_s, self.step_s
         now = self.inner.compute(*self._ahead(meas, d))
         ahead = self.inner.compute(*self._ahead(meas, d + h))
-        k = self.time_constant_s / h
-        pressures = tuple(p0 + k * (p1 - p0) for p0, p1 in zip(now.pressure_mpa, ahead.pressure_mpa))
+        pressures = tuple(p0 + (tau / h) * (p1 - p0)
+                          for p0, p1, tau in zip(now.pressure_mpa, ahead.pressure_mpa, self.time_constants_s))
         # The reference torque logged is the one at the current time, as for any controller.
         id1, id2 = self.model.dynamics.inverse(*ref)
         return ControlOutput(pressures, now.force_n, now.flags, (id1, id2))

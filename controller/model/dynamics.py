@@ -59,7 +59,12 @@ class LegDynamics:
 
     @classmethod
     def from_params(cls, params: OrthosisParams) -> "LegDynamics":
-        return cls.from_links(params.links)
+        """The leg of a parameter set, with the point masses of its ``[effects]`` section."""
+        fx = params.effects
+        leg = cls.from_links(params.links)
+        if fx.thigh_extra_mass_kg or fx.shank_extra_mass_kg:
+            leg = leg.with_point_masses(fx.thigh_extra_mass_kg, fx.shank_extra_mass_kg)
+        return leg
 
     # Grouped constants of the closed form.
     @property

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from controller.model.dynamics import LegDynamics
 from controller.model.geometry import MuscleGeometry
 from controller.model.kinematics import ankle_position_m, hip_flexion_rad, knee_position_m
 from controller.model.pam import PamModel, describe_flags
-from controller.model.facts import MUSCLE_NAMES
+from controller.model.facts import HANGING_POSTURE_RAD, MUSCLE_NAMES
 from controller.model.params import OrthosisParams, default_params
+
+# The smoothing speeds of the simulator's Coulomb friction and hysteresis
+# (controller/sim/effects.py, which this layer cannot import; tests hold them equal).
+COULOMB_SPEED_RAD_S = 0.05
+HYSTERESIS_SPEED_M_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -32,6 +38,36 @@ class OrthosisModel:
     @property
     def damping_nms_per_rad(self) -> tuple[float, float]:
         return self.params.joints.damping_nms_per_rad
+
+    # The parameter file's [effects] (a diagnosed model): what the controllers compensate.
+    @property
+    def has_effects(self) -> bool:
+        fx = self.params.effects
+        return (any(fx.hysteresis_n) or any(f != 1.0 for f in fx.force_factor) or any(fx.coulomb_nm)
+                or any(fx.stiffness_nm_per_rad) or any(fx.sensor_offset_rad))
+
+    def passive_torque_nm(self, hip_rad: float, knee_rad: float, hip_rad_s: float, knee_rad_s: float) -> tuple[float, float]:
+        """Torques the joints' Coulomb friction and passive stiffness exert (not the damping)."""
+        fx = self.params.effects
+        (c1, c2), (k1, k2) = fx.coulomb_nm, fx.stiffness_nm_per_rad
+        t1 = -k1 * (hip_rad - HANGING_POSTURE_RAD[0]) - c1 * math.tanh(hip_rad_s / COULOMB_SPEED_RAD_S)
+        t2 = -k2 * (knee_rad - HANGING_POSTURE_RAD[1]) - c2 * math.tanh(knee_rad_s / COULOMB_SPEED_RAD_S)
+        return t1, t2
+
+    def commanded_forces_n(self, forces_n, moment_arm_hip_m, moment_arm_knee_m, hip_rad_s: float,
+                           knee_rad_s: float) -> tuple[float, ...]:
+        """The static-model forces to ask of each muscle for it to deliver ``forces_n``: divided by
+        its force factor, less its hysteresis at the muscle's lengthening speed."""
+        fx = self.params.effects
+        out = []
+        for i, f in enumerate(forces_n):
+            f = f / fx.force_factor[i]
+            h = fx.hysteresis_n[i]
+            if h:
+                lengthening = -(moment_arm_hip_m[i] * hip_rad_s + moment_arm_knee_m[i] * knee_rad_s)
+                f -= h * math.tanh(lengthening / HYSTERESIS_SPEED_M_S)
+            out.append(f)
+        return tuple(out)
 
     def quick_look(
         self,

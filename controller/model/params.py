@@ -170,6 +170,37 @@ class Simulator(_Strict):
     integrator: Literal["midpoint", "rk4"] = "midpoint"
 
 
+# ---------------------------------------------------------------------------------------------
+# [effects]: what a diagnosis found that the sections above do not carry (docs/diagnosis.md).
+# Optional; the defaults are the nominal model. The simulator (controller/sim/plant.py) and the
+# controllers' model (controller/model/orthosis.py) both use it.
+SixNonNegative = tuple[NonNegative, NonNegative, NonNegative, NonNegative, NonNegative, NonNegative]
+Factor = Annotated[float, Field(gt=0.0, le=2.0, allow_inf_nan=False)]
+Offset = Annotated[float, Field(ge=-0.5, le=0.5, allow_inf_nan=False)]
+Lag = Annotated[float, Field(gt=0.0, le=2.0, allow_inf_nan=False)]
+DeadTime = Annotated[float, Field(ge=0.0, le=0.5, allow_inf_nan=False)]
+
+
+class Effects(_Strict):
+    """Model extensions per muscle (muscle order) or per joint (hip, knee)."""
+
+    hysteresis_n: SixNonNegative = (0.0,) * 6  # force half-width, higher while lengthening
+    force_factor: tuple[Factor, Factor, Factor, Factor, Factor, Factor] = (1.0,) * 6  # muscle weakness
+    time_constant_s: tuple[Lag, Lag, Lag, Lag, Lag, Lag] | None = None  # per-muscle lag (else pneumatics')
+    dead_time_s: tuple[DeadTime, DeadTime, DeadTime, DeadTime, DeadTime, DeadTime] | None = None
+    coulomb_nm: tuple[NonNegative, NonNegative] = (0.0, 0.0)
+    stiffness_nm_per_rad: tuple[NonNegative, NonNegative] = (0.0, 0.0)  # about the hanging posture
+    sensor_offset_rad: tuple[Offset, Offset] = (0.0, 0.0)  # measured minus true
+    thigh_extra_mass_kg: Annotated[float, Field(ge=0.0, le=20.0, allow_inf_nan=False)] = 0.0  # at the COM
+    shank_extra_mass_kg: Annotated[float, Field(ge=0.0, le=20.0, allow_inf_nan=False)] = 0.0
+
+    def muscle_time_constants_s(self, pneumatics: "Pneumatics") -> tuple[float, ...]:
+        return self.time_constant_s if self.time_constant_s is not None else (pneumatics.time_constant_s,) * 6
+
+    def muscle_dead_times_s(self, pneumatics: "Pneumatics") -> tuple[float, ...]:
+        return self.dead_time_s if self.dead_time_s is not None else (pneumatics.dead_time_s,) * 6
+
+
 class OrthosisParams(_Strict):
     """Everything that describes one orthosis and its default session settings."""
 
@@ -184,6 +215,7 @@ class OrthosisParams(_Strict):
     control: Control = Control()
     safety: Safety = Safety()
     simulator: Simulator = Simulator()
+    effects: Effects = Effects()
 
     @field_validator("muscles")
     @classmethod

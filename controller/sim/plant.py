@@ -71,15 +71,17 @@ class PlantModel:
     @classmethod
     def build(cls, params: OrthosisParams, effects: Iterable[Effect] = ()) -> "PlantModel":
         effects = tuple(effects)
-        tau = [params.pneumatics.time_constant_s] * N_MUSCLES
-        dead = [params.pneumatics.dead_time_s] * N_MUSCLES
-        hyst = [0.0] * N_MUSCLES
-        factor = [1.0] * N_MUSCLES
+        # The parameter file's [effects] section first (a diagnosed model), then the effects given.
+        fx = params.effects
+        tau = list(fx.muscle_time_constants_s(params.pneumatics))
+        dead = list(fx.muscle_dead_times_s(params.pneumatics))
+        hyst = list(fx.hysteresis_n)
+        factor = list(fx.force_factor)
         supply = params.pneumatics.pressure_max_mpa
         damping = list(params.joints.damping_nms_per_rad)
-        coulomb = [0.0, 0.0]
-        stiffness = [0.0, 0.0]
-        offset = [0.0, 0.0]
+        coulomb = list(fx.coulomb_nm)
+        stiffness = list(fx.stiffness_nm_per_rad)
+        offset = list(fx.sensor_offset_rad)
         extra_mass = {"thigh": 0.0, "shank": 0.0}
         per_muscle = {"pneumatic_lag": tau, "pneumatic_delay": dead, "hysteresis": hyst, "muscle_weakness": factor}
         per_joint = {"viscous_friction": damping, "coulomb_friction": coulomb, "passive_stiffness": stiffness,

@@ -1,0 +1,461 @@
+"""The diagnosis of one log: replay, residuals, candidate causes, selection, verdict (numbers only).
+
+:func:`diagnose` takes the log's arrays and the nominal parameters and returns a
+:class:`Diagnosis` (plain data, JSON-ready through :meth:`Diagnosis.as_dict`). It reads and writes
+no files; controller/analysis/diagnosis/report.py writes the report.
+
+Method (docs/diagnosis.md):
+
+1. The log is checked (rate, gaps, excitation); the first seconds are left out of every judgement
+   (a transient from a state the log does not record); the rest is split into a training part and
+   a held-out part (the last 40 %).
+2. Residual-torque regression (regression.py) fits every catalogue cause, and pairs of the best,
+   on the training part of the measured motion, and ranks them on the held-out part.
+3. One batched replay of the logged commands (controller/sim/plant.py) through the nominal model
+   and the best candidates (each at its estimate and at +-10 %) gives the angles each model
+   predicts; the estimate is refined on the training part, the gain judged on the held-out part.
+4. Selection prefers the simplest set: a pair only when its second cause removes a real part of
+   what the single one leaves. The verdict compares what remains with the sensor noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from controller.model.dynamics import LegDynamics
+from controller.model.facts import HANGING_POSTURE_RAD, JOINT_NAMES, MUSCLE_NAMES
+from controller.model.geometry import MuscleGeometry
+from controller.model.pam import PamModel
+from controller.model.params import OrthosisParams
+from controller.sim.effects import Effect, ESTIMATE_KEYS, make_effect
+from controller.sim.plant import BatchPlant, PlantModel
+
+from controller.analysis.diagnosis import regression as rg
+from controller.analysis.diagnosis.residuals import characterize, noise_rad, systematic_rad
+
+SETTLE_S = 2.0  # left out at the start: the transient from an unrecorded initial state
+HELD_OUT_FRACTION = 0.4
+MIN_DURATION_S = 8.0
+# A discrepancy is real when the systematic residual exceeds the sensor noise on some joint.
+NOISE_MULTIPLE = 1.0
+ABS_FLOOR_RAD = 0.5e-3
+# "Explained": what remains is within the noise, or a small part (this fraction) of what the
+# nominal model missed (the estimates carry error too).
+REMAINDER_FRACTION = 0.08
+PARTLY_GAIN = 0.3  # below this held-out gain nothing is a finding
+PAIR_MIN_EXTRA_GAIN = 0.35  # a second cause must remove this part of what the first leaves
+AMBIGUOUS_RATIO = 1.15  # two sets whose held-out RMSE is within this ratio explain equally well
+
+# What separates two causes that explain a log equally well.
+_SEPARATE = {
+    frozenset({"extra_mass", "passive_stiffness"}):
+        "a second frequency or a recorded walk: a mass's torque grows with the acceleration and follows "
+        "cos(angle), a spring's does not",
+    frozenset({"muscle_weakness"}):
+        "a run with another co-contraction (base force) or a pressure step on one muscle at a time",
+    frozenset({"pneumatic_lag", "pneumatic_delay"}):
+        "a pressure step with the regulator output measured (p_meas): a delay shows a flat start, a lag an "
+        "exponential one",
+    frozenset({"coulomb_friction", "hysteresis"}):
+        "a slow sine with and without co-contraction: muscle hysteresis scales with the muscles that move, "
+        "joint friction does not",
+    frozenset({"coulomb_friction", "viscous_friction"}):
+        "sines at two speeds: Coulomb friction does not grow with speed, viscous friction does",
+}
+
+
+class DiagnosisError(ValueError):
+    """A log the diagnosis cannot use; the message says why in one line."""
+
+
+@dataclass
+class LogData:
+    time_s: np.ndarray
+    angles_rad: np.ndarray  # (N, 2) measured hip, knee
+    ref_rad: np.ndarray  # (N, 2)
+    commands_mpa: np.ndarray  # (N, 6)
+    measured_pressure_mpa: np.ndarray | None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def period_s(self) -> float:
+        return float(np.median(np.diff(self.time_s)))
+
+
+def check_log(time_s, angles_rad, ref_rad, commands_mpa, measured_pressure_mpa=None) -> LogData:
+    """Validate a log's arrays; keep the longest evenly sampled stretch. Raises DiagnosisError."""
+    t = np.asarray(time_s, dtype=float)
+    y = np.asarray(angles_rad, dtype=float)
+    ref = np.asarray(ref_rad, dtype=float)
+    cmd = np.asarray(commands_mpa, dtype=float)
+    pm = None if measured_pressure_mpa is None else np.asarray(measured_pressure_mpa, dtype=float)
+    notes: list[str] = []
+    if len(t) < 10:
+        raise DiagnosisError(f"the log has {len(t)} rows: too short to diagnose (needs >= {MIN_DURATION_S:g} s)")
+    bad = ~(np.isfinite(t) & np.all(np.isfinite(y), 1) & np.all(np.isfinite(cmd), 1))
+    if np.any(bad):
+        raise DiagnosisError(f"the log has NaN or infinite values in {int(bad.sum())} row(s) of time, angles or "
+                             f"commands (first at row {int(np.argmax(bad))})")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        raise DiagnosisError(f"time_s does not increase at row {int(np.argmax(dt <= 0)) + 1}")
+    period = float(np.median(dt))
+    uneven = np.abs(dt - period) > 0.05 * period
+    if np.any(uneven):
+        # Split at the gaps and jitter; keep the longest evenly sampled stretch.
+        cuts = np.flatnonzero(uneven)
+        starts = np.concatenate([[0], cuts + 1])
+        stops = np.concatenate([cuts + 1, [len(t)]])
+        k = int(np.argmax(stops - starts))
+        a, b = int(starts[k]), int(stops[k])
+        if (b - a) * period < MIN_DURATION_S:
+            raise DiagnosisError(
+                f"the log's rate is not uniform ({int(uneven.sum())} uneven step(s), e.g. {dt[cuts[0]]:.4f} s at row "
+                f"{int(cuts[0]) + 1} against a {period:.4f} s period) and no even stretch lasts {MIN_DURATION_S:g} s")
+        notes.append(f"rows {a}..{b - 1} used: the log has {int(uneven.sum())} gap(s) or uneven step(s) "
+                     f"(the longest evenly sampled stretch, {(b - a) * period:.1f} s)")
+        t, y, ref, cmd = t[a:b], y[a:b], ref[a:b], cmd[a:b]
+        pm = None if pm is None else pm[a:b]
+    duration = t[-1] - t[0]
+    if duration < MIN_DURATION_S + SETTLE_S:
+        raise DiagnosisError(f"the log lasts {duration:.1f} s; the diagnosis needs at least "
+                             f"{MIN_DURATION_S + SETTLE_S:g} s ({SETTLE_S:g} s settling + {MIN_DURATION_S:g} s)")
+    if pm is not None and not np.all(np.isfinite(pm)):
+        pm = None
+        notes.append("measured pressures ignored: they hold NaN")
+    return LogData(t - t[0], y, ref, cmd, pm, notes)
+
+
+@dataclass
+class Finding:
+    cause: str
+    where: str
+    estimate: dict
+    gain_percent: float
+
+    def effect(self) -> Effect:
+        return make_effect(self.cause, self.where, float(next(iter(self.estimate.values()))))
+
+    def as_dict(self) -> dict:
+        return {"cause": self.cause, "where": self.where, "estimate": self.estimate,
+                "gain_percent": round(self.gain_percent, 2)}
+
+
+@dataclass
+class Diagnosis:
+    verdict: str
+    findings: list[Finding]
+    rmse_nominal_rad: dict
+    rmse_extended_rad: dict
+    sentence: str
+    noise_rad: dict
+    systematic_nominal_rad: dict
+    systematic_extended_rad: dict
+    residual: dict  # characterization of the nominal residual (held-out + training)
+    remaining: dict  # characterization of what the extended model leaves
+    candidates: list[dict]  # table: every candidate set tried
+    ambiguity: list[dict]
+    notes: list[str]
+    split: dict
+    timing_s: dict
+    series: dict  # arrays for the report: time, measured, nominal, extended
+
+    def effects(self) -> list[Effect]:
+        return [f.effect() for f in self.findings]
+
+    def as_dict(self) -> dict:
+        return {
+            "format": "airgait-diagnosis/1",
+            "verdict": self.verdict,
+            "findings": [f.as_dict() for f in self.findings],
+            "rmse_nominal_rad": self.rmse_nominal_rad,
+            "rmse_extended_rad": self.rmse_extended_rad,
+            "summary": self.sentence,
+            "noise_rad": self.noise_rad,
+            "systematic_nominal_rad": self.systematic_nominal_rad,
+            "systematic_extended_rad": self.systematic_extended_rad,
+            "residual": self.residual,
+            "remaining_residual": self.remaining,
+            "ambiguity": self.ambiguity,
+            "candidates": self.candidates,
+            "notes": self.notes,
+            "split": self.split,
+            "timing_s": self.timing_s,
+        }
+
+
+def _round_estimate(cause: str, value: float) -> float:
+    return float(f"{value:.4g}")
+
+
+def _set_effects(fit: rg.Fit, scale: float = 1.0, which: int | None = None) -> tuple[Effect, ...]:
+    out = []
+    for i, (c, t) in enumerate(zip(fit.candidates, fit.thetas)):
+        v = t
+        if which is None or which == i:
+            v = c.nominal + (t - c.nominal) * scale if c.cause not in ("sensor_offset",) else t * scale
+        lo, hi = c.bounds
+        v = min(max(v, lo), hi)
+        if c.cause == "supply_limit":
+            v = min(v, c.nominal)
+        out.append(make_effect(c.cause, c.where, float(v)))
+    return tuple(out)
+
+
+def _is_null(fit: rg.Fit) -> bool:
+    return all(abs(t - c.nominal) <= 1e-9 * max(1.0, abs(c.nominal)) for c, t in zip(fit.candidates, fit.thetas))
+
+
+def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], None] | None = None,
+             replay_top: int = 4) -> Diagnosis:
+    import time as _time
+
+    say = progress or (lambda _msg: None)
+    clock = {"start": _time.perf_counter()}
+    t, y, cmd = data.time_s, data.angles_rad, data.commands_mpa
+    period = data.period_s
+    rate = 1.0 / period
+    n = len(t)
+    dyn = LegDynamics.from_params(params)
+    geo = MuscleGeometry.from_params(params)
+    pam = PamModel.from_params(params)
+    base_model = PlantModel.build(params)
+    nominal = {"time_constant_s": np.asarray(base_model.time_constant_s), "dead_time_s": np.asarray(base_model.dead_time_s),
+               "supply_mpa": float(base_model.supply_mpa), "damping": np.asarray(base_model.damping_nms_per_rad)}
+    # Parts: settle | training | held-out; the smoothing's edge rows out of every part.
+    edge = rg.smoothing_window(rate)
+    settle = t >= SETTLE_S
+    split_t = t[-1] - HELD_OUT_FRACTION * (t[-1] - SETTLE_S)
+    inner = np.zeros(n, dtype=bool)
+    inner[edge:n - edge] = True
+    train = settle & (t < split_t) & inner
+    held = (t >= split_t) & inner
+    sigma = np.array([noise_rad(y[:, j]) for j in range(2)])
+    sigma_floor = np.maximum(sigma, 1e-4)
+    # Excitation: the leg must move well beyond the noise, the commands must vary.
+    motion_span = np.ptp(y[settle], axis=0)
+    if np.max(motion_span) < 20 * np.max(sigma_floor) or np.max(np.ptp(cmd[settle], axis=0)) < 0.01:
+        raise DiagnosisError(
+            f"too little excitation: the joints move {1e3 * motion_span[0]:.1f} / {1e3 * motion_span[1]:.1f} mrad "
+            f"(hip / knee) against {1e3 * np.max(sigma):.1f} mrad sensor noise and the commands span "
+            f"{np.max(np.ptp(cmd[settle], axis=0)):.3f} MPa: nothing to diagnose")
+
+    # ---- residual-torque regression
+    say("regression: fitting the candidate causes on the measured motion")
+    motion = rg.motion_from_angles(y, rate, dyn, geo)
+    p0 = None if data.measured_pressure_mpa is None else data.measured_pressure_mpa[0]
+    prob = rg.build_problem(motion, cmd, period, pam, nominal, train, held, p0)
+
+    def residual_at(j, theta, rows):
+        shift = np.zeros(2)
+        shift[j] = theta
+        m2 = rg.motion_from_state(motion.q[rows] - shift, motion.qd[rows], motion.qdd[rows], dyn, geo)
+        p = rg.regulator_pressure(cmd, period, nominal["time_constant_s"], nominal["dead_time_s"],
+                                  nominal["supply_mpa"], p0)[rows]
+        f = pam.force_array(p, m2.contraction)
+        tau = np.stack([np.sum(m2.arm_hip_m * f, 1), np.sum(m2.arm_knee_m * f, 1)], 1)
+        return tau - nominal["damping"] * m2.qd - m2.id_nm
+
+    rg.add_offset_candidates(prob, residual_at)
+    singles, pairs, nom_tr, nom_ho = rg.screen(prob)
+    clock["regression"] = _time.perf_counter()
+
+    # ---- batched replay: nominal and the best candidate sets
+    say("replay: the nominal model and the best candidates through the simulator")
+    sets: list[tuple[str, rg.Fit | None, tuple[Effect, ...]]] = [("nominal", None, ())]
+    chosen_fits = [f for f in singles if not _is_null(f) and f.held_sse < nom_ho][:replay_top]
+    chosen_pairs = [f for f in pairs if not _is_null(f) and f.held_sse < nom_ho][:2]
+    for f in chosen_fits:
+        for s in ((1.0,) if f.candidates[0].cause == "sensor_offset" else (0.9, 1.0, 1.1)):
+            sets.append((f"{'+'.join(f.names)}@{s}", f, _set_effects(f, s)))
+    for f in chosen_pairs:
+        sets.append((f"{'+'.join(f.names)}@1.0", f, _set_effects(f)))
+    sims = _replay(params, sets, data, period)
+    clock["replay"] = _time.perf_counter()
+
+    err = {name: sim - y for name, sim in sims.items()}  # (N, 2) simulated sensor minus measured
+    def rmse(name, rows):
+        return np.sqrt(np.mean(err[name][rows] ** 2, axis=0))
+
+    def sysm(name, rows):
+        return systematic_rad(rmse(name, rows), sigma)
+
+    def total(name, rows):
+        return float(np.sqrt(np.mean(err[name][rows] ** 2)))
+
+    nom_held = rmse("nominal", held)
+    nom_sys = sysm("nominal", held)
+    threshold = np.maximum(NOISE_MULTIPLE * sigma, ABS_FLOOR_RAD)
+    rows_report = settle & inner
+    residual_info = characterize(err["nominal"], y, data.ref_rad, motion, sigma, rows_report, rate, dyn)
+
+    # Refine each replayed candidate on the training part (parabola through the 0.9 / 1.0 / 1.1 runs).
+    table: list[dict] = []
+    replayed: list[dict] = []
+    for f in chosen_fits:
+        scales = (1.0,) if f.candidates[0].cause == "sensor_offset" else (0.9, 1.0, 1.1)
+        names = [f"{'+'.join(f.names)}@{s}" for s in scales]
+        costs = [total(nm, train) for nm in names]
+        best_i = int(np.argmin(costs))
+        replayed.append({"fit": f, "name": names[best_i], "scale": scales[best_i],
+                         "held": total(names[best_i], held), "train": costs[best_i]})
+    for f in chosen_pairs:
+        nm = f"{'+'.join(f.names)}@1.0"
+        replayed.append({"fit": f, "name": nm, "scale": 1.0, "held": total(nm, held), "train": total(nm, train)})
+    nominal_total = total("nominal", held)
+    for f in singles + pairs:
+        entry = {"causes": [{"cause": c.cause, "where": c.where, "estimate": {c.key: _round_estimate(c.cause, th)}}
+                            for c, th in zip(f.candidates, f.thetas)],
+                 "regression_gain_percent": round(100.0 * (1.0 - math.sqrt(f.held_sse / nom_ho)) if nom_ho > 0 else 0.0, 2)}
+        for r in replayed:
+            if r["fit"] is f:
+                entry["replay_gain_percent"] = round(100.0 * (1.0 - r["held"] / nominal_total), 2)
+                entry["held_out_rmse_rad"] = r["held"]
+        table.append(entry)
+    table.sort(key=lambda e: -e.get("replay_gain_percent", -1e9 + e["regression_gain_percent"]))
+
+    # ---- selection and verdict
+    discrepancy = bool(np.any(nom_sys > threshold))
+    findings: list[Finding] = []
+    ambiguity: list[dict] = []
+    ext_name = "nominal"
+    if discrepancy and replayed:
+        singles_r = sorted([r for r in replayed if len(r["fit"].candidates) == 1], key=lambda r: r["held"])
+        pairs_r = sorted([r for r in replayed if len(r["fit"].candidates) == 2], key=lambda r: r["held"])
+        best = singles_r[0] if singles_r else pairs_r[0]
+        if pairs_r and singles_r:
+            p = pairs_r[0]
+            # what the best single leaves above the noise, and what the pair removes of it
+            left_single = float(np.sqrt(np.mean(sysm(best["name"], held) ** 2)))
+            left_pair = float(np.sqrt(np.mean(sysm(p["name"], held) ** 2)))
+            noise_part = float(np.sqrt(np.mean(threshold ** 2)))
+            if left_single > noise_part and left_pair < (1.0 - PAIR_MIN_EXTRA_GAIN) * left_single:
+                best = p
+        gain = 1.0 - best["held"] / nominal_total
+        if gain >= PARTLY_GAIN:
+            ext_name = best["name"]
+            fit = best["fit"]
+            effects = _set_effects(fit, best["scale"]) if len(fit.candidates) == 1 else _set_effects(fit)
+            # each finding's own gain: the set without it
+            for i, e in enumerate(effects):
+                own = gain if len(effects) == 1 else _own_gain(i, fit, best, err, held, nominal_total, pairs_r, singles_r)
+                findings.append(Finding(e.cause, e.where, {e.estimate_key: _round_estimate(e.cause, e.value)},
+                                        100.0 * own))
+            findings.sort(key=lambda f: -f.gain_percent)
+            # equally good alternatives
+            for r in singles_r + pairs_r:
+                if r is best or r["fit"].names == best["fit"].names:
+                    continue
+                if r["held"] <= AMBIGUOUS_RATIO * best["held"] and set(r["fit"].names) != set(best["fit"].names):
+                    causes = {c.cause for c in r["fit"].candidates} | {c.cause for c in fit.candidates}
+                    ambiguity.append({
+                        "alternative": [{"cause": c.cause, "where": c.where, "estimate": {c.key: _round_estimate(c.cause, th)}}
+                                        for c, th in zip(r["fit"].candidates, r["fit"].thetas)],
+                        "held_out_rmse_rad": r["held"],
+                        "chosen_held_out_rmse_rad": best["held"],
+                        "experiment": _experiment(causes),
+                    })
+    ext_held = rmse(ext_name, held)
+    ext_sys = sysm(ext_name, held)
+    remaining = characterize(err[ext_name], y, data.ref_rad, motion, sigma, held, rate, dyn)
+    if not discrepancy:
+        verdict = "no_discrepancy"
+    elif not findings:
+        verdict = "unexplained"
+    else:
+        allowed = np.maximum(threshold, REMAINDER_FRACTION * nom_sys)
+        verdict = "explained" if np.all(ext_sys <= allowed) else "partly_explained"
+    sentence = _sentence(verdict, findings, nom_held, ext_held, sigma, residual_info, remaining, ambiguity)
+    clock["end"] = _time.perf_counter()
+    j = {k: v for k, v in zip(JOINT_NAMES, (0, 1))}
+    series = {"time_s": t, "measured_rad": y, "nominal_rad": sims["nominal"], "extended_rad": sims[ext_name],
+              "ref_rad": data.ref_rad, "held": held, "train": train}
+    return Diagnosis(
+        verdict=verdict,
+        findings=findings,
+        rmse_nominal_rad={jn: float(nom_held[i]) for jn, i in j.items()},
+        rmse_extended_rad={jn: float(ext_held[i]) for jn, i in j.items()},
+        sentence=sentence,
+        noise_rad={jn: float(sigma[i]) for jn, i in j.items()},
+        systematic_nominal_rad={jn: float(nom_sys[i]) for jn, i in j.items()},
+        systematic_extended_rad={jn: float(ext_sys[i]) for jn, i in j.items()},
+        residual=residual_info,
+        remaining=remaining,
+        candidates=table,
+        ambiguity=ambiguity,
+        notes=list(data.notes),
+        split={"settle_s": SETTLE_S, "held_out_from_s": float(split_t), "end_s": float(t[-1]),
+               "train_rows": int(train.sum()), "held_out_rows": int(held.sum())},
+        timing_s={"regression": clock["regression"] - clock["start"], "replay": clock["replay"] - clock["regression"],
+                  "total": clock["end"] - clock["start"], "candidate_fits": len(singles) + len(pairs),
+                  "replayed_variants": len(sets)},
+        series=series,
+    )
+
+
+def _own_gain(i, fit, best, err, held, nominal_total, pairs_r, singles_r) -> float:
+    """Held-out gain of finding i in a pair: the pair's gain minus that of the other cause alone."""
+    other = fit.candidates[1 - i].name
+    alone = [r for r in singles_r if r["fit"].names == (other,)]
+    pair_gain = 1.0 - best["held"] / nominal_total
+    if alone:
+        return max(pair_gain - (1.0 - alone[0]["held"] / nominal_total), 0.0)
+    return pair_gain / 2.0
+
+
+def _experiment(causes: set[str]) -> str:
+    for key, text in _SEPARATE.items():
+        if key <= causes:
+            return text
+    return ("a run with another trajectory (a second frequency, a square or a walk) that excites the two "
+            "causes differently")
+
+
+def _replay(params, sets, data: LogData, period: float) -> dict[str, np.ndarray]:
+    """Replay every set of effects under the log's commands (batched; dead-time variants apart)."""
+    from controller.analysis.replay import initial_state_arrays
+
+    q1, q2, v1, v2 = initial_state_arrays(data.time_s, data.angles_rad)
+    p0 = None if data.measured_pressure_mpa is None else data.measured_pressure_mpa[0]
+    out: dict[str, np.ndarray] = {}
+    groups: dict[tuple, list] = {}
+    for name, _fit, effects in sets:
+        has_delay = any(e.cause == "pneumatic_delay" and e.value > 0 for e in effects)
+        offset = PlantModel.build(params, effects).sensor_offset_rad
+        groups.setdefault((has_delay, tuple(offset)), []).append((name, effects))
+    for (_delay, offset), members in groups.items():
+        models = [PlantModel.build(params, effects) for _n, effects in members]
+        plant = BatchPlant(PlantModel.stack(models), period)
+        # A sensor offset moves the measured start too: the true start is measured minus offset.
+        res = plant.replay(data.commands_mpa, q1 - offset[0], q2 - offset[1], v1, v2, pressure_mpa=p0)
+        for b, (name, _effects) in enumerate(members):
+            out[name] = np.stack([res.hip_sensor_rad[b], res.knee_sensor_rad[b]], axis=1)
+    return out
+
+
+def _fmt_mrad(x: float) -> str:
+    return f"{1e3 * x:.1f} mrad"
+
+
+def _sentence(verdict, findings, nom, ext, sigma, residual, remaining, ambiguity) -> str:
+    noise = f"sensor noise {1e3 * sigma[0]:.1f} / {1e3 * sigma[1]:.1f} mrad"
+    if verdict == "no_discrepancy":
+        return (f"No discrepancy: the nominal model reproduces the held-out data to the noise "
+                f"(RMSE {1e3 * nom[0]:.1f} / {1e3 * nom[1]:.1f} mrad hip / knee, {noise}).")
+    causes = ", ".join(f"{f.cause} ({f.where}, {next(iter(f.estimate))} = {next(iter(f.estimate.values())):g})"
+                       for f in findings)
+    gains = (f"held-out RMSE {1e3 * nom[0]:.1f} / {1e3 * nom[1]:.1f} -> {1e3 * ext[0]:.1f} / {1e3 * ext[1]:.1f} mrad "
+             f"(hip / knee; {noise})")
+    amb = ""
+    if ambiguity:
+        alt = ", ".join(a["alternative"][0]["cause"] + f" ({a['alternative'][0]['where']})" for a in ambiguity[:2])
+        amb = f" Equally good: {alt}; to separate them: {ambiguity[0]['experiment']}."
+    if verdict == "explained":
+        return f"Explained by {causes}: {gains}.{amb}"
+    if verdict == "partly_explained":
+        return f"Partly explained by {causes}: {gains}; what remains: {remaining['description']}.{amb}"
+    return f"Unexplained: no candidate removes the residual; {residual['description']} ({noise})."
