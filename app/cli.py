@@ -211,7 +211,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 # Commands that live in modules of their own: each module has ``register(sub, with_params)``,
 # which adds its sub-parser(s) and sets ``func``. Their imports at module level stay light (the
 # heavy ones go inside the handlers), so that ``airgait --help`` stays fast.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("app.diagnose_cli",)
 
 
 def build_parser() -> argparse.ArgumentParser:
