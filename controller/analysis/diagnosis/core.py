@@ -38,6 +38,11 @@ from controller.analysis.diagnosis import regression as rg
 from controller.analysis.diagnosis.residuals import characterize, noise_rad, systematic_rad
 
 SETTLE_S = 2.0  # left out at the start: the transient from an unrecorded initial state
+# The replay starts from the measured state this long before the part it is judged on (its own
+# transient, from a state measured only approximately, dies out) and plays this much of the
+# training part before the held-out one (where the estimates are refined).
+REPLAY_LEAD_S = 3.0
+REPLAY_TRAIN_S = 6.0
 HELD_OUT_FRACTION = 0.4
 MIN_DURATION_S = 8.0
 # A discrepancy is real when the systematic residual exceeds the sensor noise on some joint.
@@ -48,6 +53,7 @@ ABS_FLOOR_RAD = 0.5e-3
 REMAINDER_FRACTION = 0.08
 PARTLY_GAIN = 0.3  # below this held-out gain nothing is a finding
 PAIR_MIN_EXTRA_GAIN = 0.35  # a second cause must remove this part of what the first leaves
+MAX_EXTRA_REPLAYS = 2
 AMBIGUOUS_RATIO = 1.15  # two sets whose held-out RMSE is within this ratio explain equally well
 
 # What separates two causes that explain a log equally well.
@@ -248,7 +254,9 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     say("regression: fitting the candidate causes on the measured motion")
     motion = rg.motion_from_angles(y, rate, dyn, geo)
     p0 = None if data.measured_pressure_mpa is None else data.measured_pressure_mpa[0]
-    prob = rg.build_problem(motion, cmd, period, pam, nominal, train, held, p0)
+    stride = max(1, int(round(rate / rg.FIT_RATE_HZ)))
+    sparse = (np.arange(n) % stride) == 0
+    prob = rg.build_problem(motion, cmd, period, pam, nominal, train & sparse, held & sparse, p0)
 
     def residual_at(j, theta, rows):
         shift = np.zeros(2)
@@ -267,14 +275,41 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     # ---- batched replay: nominal and the best candidate sets
     say("replay: the nominal model and the best candidates through the simulator")
     sets: list[tuple[str, rg.Fit | None, tuple[Effect, ...]]] = [("nominal", None, ())]
-    chosen_fits = [f for f in singles if not _is_null(f) and f.held_sse < nom_ho][:replay_top]
-    chosen_pairs = [f for f in pairs if not _is_null(f) and f.held_sse < nom_ho][:2]
+    # A dead time or a sensor offset needs a replay of its own (other commands, another start):
+    # at most MAX_EXTRA_REPLAYS of those, the best ranked; the rest share one batched replay.
+    extra = 0
+
+    def own_replay(f: rg.Fit) -> bool:
+        return any(c.cause in ("pneumatic_delay", "sensor_offset") for c in f.candidates)
+
+    chosen_fits, chosen_pairs = [], []
+    for f in [f for f in singles if not _is_null(f) and f.held_sse < nom_ho]:
+        if len(chosen_fits) >= replay_top:
+            break
+        if own_replay(f):
+            if extra >= MAX_EXTRA_REPLAYS:
+                continue
+            extra += 1
+        chosen_fits.append(f)
+    for f in [f for f in pairs if not _is_null(f) and f.held_sse < nom_ho]:
+        if len(chosen_pairs) >= 2:
+            break
+        if own_replay(f):
+            if extra >= MAX_EXTRA_REPLAYS + 1:
+                continue
+            extra += 1
+        chosen_pairs.append(f)
     for f in chosen_fits:
-        for s in ((1.0,) if f.candidates[0].cause == "sensor_offset" else (0.9, 1.0, 1.1)):
+        for s in _scales(f):
             sets.append((f"{'+'.join(f.names)}@{s}", f, _set_effects(f, s)))
     for f in chosen_pairs:
         sets.append((f"{'+'.join(f.names)}@1.0", f, _set_effects(f)))
-    sims = _replay(params, sets, data, period)
+    start = int(np.searchsorted(t, max(SETTLE_S, split_t - REPLAY_LEAD_S - REPLAY_TRAIN_S)))
+    lead_end = t[start] + REPLAY_LEAD_S
+    train_r = train & (t >= lead_end)
+    if not np.any(train_r):
+        train_r = train
+    sims = _replay(params, sets, data, period, motion, start)
     clock["replay"] = _time.perf_counter()
 
     err = {name: sim - y for name, sim in sims.items()}  # (N, 2) simulated sensor minus measured
@@ -290,22 +325,22 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     nom_held = rmse("nominal", held)
     nom_sys = sysm("nominal", held)
     threshold = np.maximum(NOISE_MULTIPLE * sigma, ABS_FLOOR_RAD)
-    rows_report = settle & inner
+    rows_report = (t >= lead_end) & inner
     residual_info = characterize(err["nominal"], y, data.ref_rad, motion, sigma, rows_report, rate, dyn)
 
     # Refine each replayed candidate on the training part (parabola through the 0.9 / 1.0 / 1.1 runs).
     table: list[dict] = []
     replayed: list[dict] = []
     for f in chosen_fits:
-        scales = (1.0,) if f.candidates[0].cause == "sensor_offset" else (0.9, 1.0, 1.1)
+        scales = _scales(f)
         names = [f"{'+'.join(f.names)}@{s}" for s in scales]
-        costs = [total(nm, train) for nm in names]
+        costs = [total(nm, train_r) for nm in names]
         best_i = int(np.argmin(costs))
         replayed.append({"fit": f, "name": names[best_i], "scale": scales[best_i],
                          "held": total(names[best_i], held), "train": costs[best_i]})
     for f in chosen_pairs:
         nm = f"{'+'.join(f.names)}@1.0"
-        replayed.append({"fit": f, "name": nm, "scale": 1.0, "held": total(nm, held), "train": total(nm, train)})
+        replayed.append({"fit": f, "name": nm, "scale": 1.0, "held": total(nm, held), "train": total(nm, train_r)})
     nominal_total = total("nominal", held)
     for f in singles + pairs:
         entry = {"causes": [{"cause": c.cause, "where": c.where, "estimate": {c.key: _round_estimate(c.cause, th)}}
@@ -372,7 +407,7 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     sentence = _sentence(verdict, findings, nom_held, ext_held, sigma, residual_info, remaining, ambiguity)
     clock["end"] = _time.perf_counter()
     j = {k: v for k, v in zip(JOINT_NAMES, (0, 1))}
-    series = {"time_s": t, "measured_rad": y, "nominal_rad": sims["nominal"], "extended_rad": sims[ext_name],
+    series = {"replay_from_s": float(t[start]), "time_s": t, "measured_rad": y, "nominal_rad": sims["nominal"], "extended_rad": sims[ext_name],
               "ref_rad": data.ref_rad, "held": held, "train": train}
     return Diagnosis(
         verdict=verdict,
@@ -397,6 +432,13 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     )
 
 
+def _scales(f: rg.Fit) -> tuple[float, ...]:
+    """Estimates replayed: a cause needing a replay of its own only at its regression estimate."""
+    if any(c.cause in ("pneumatic_delay", "sensor_offset") for c in f.candidates):
+        return (1.0,)
+    return (0.9, 1.0, 1.1)
+
+
 def _own_gain(i, fit, best, err, held, nominal_total, pairs_r, singles_r) -> float:
     """Held-out gain of finding i in a pair: the pair's gain minus that of the other cause alone."""
     other = fit.candidates[1 - i].name
@@ -415,25 +457,77 @@ def _experiment(causes: set[str]) -> str:
             "causes differently")
 
 
-def _replay(params, sets, data: LogData, period: float) -> dict[str, np.ndarray]:
-    """Replay every set of effects under the log's commands (batched; dead-time variants apart)."""
-    from controller.analysis.replay import initial_state_arrays
+def _replay(params, sets, data: LogData, period: float, motion: rg.Motion, start: int) -> dict[str, np.ndarray]:
+    """Replay every set of effects under the log's commands from row ``start`` on (batched).
 
-    q1, q2, v1, v2 = initial_state_arrays(data.time_s, data.angles_rad)
-    p0 = None if data.measured_pressure_mpa is None else data.measured_pressure_mpa[0]
+    The replay starts from the measured state there (smoothed posture and velocity; regulator
+    outputs measured, or the regulator model's), minus a variant's sensor offset. A dead time is
+    played as the equivalent commands of the exact regulator discretization (one command
+    sequence per dead time), so that every group runs the plant's fast path. Rows before
+    ``start`` are NaN."""
     out: dict[str, np.ndarray] = {}
     groups: dict[tuple, list] = {}
+    n = len(data.time_s)
     for name, _fit, effects in sets:
-        has_delay = any(e.cause == "pneumatic_delay" and e.value > 0 for e in effects)
-        offset = PlantModel.build(params, effects).sensor_offset_rad
-        groups.setdefault((has_delay, tuple(offset)), []).append((name, effects))
-    for (_delay, offset), members in groups.items():
+        model = PlantModel.build(params, effects)
+        dead = tuple(float(d) for d in model.dead_time_s)
+        tau = tuple(float(x) for x in model.time_constant_s) if any(dead) else ()
+        groups.setdefault((dead, tau, tuple(model.sensor_offset_rad)), []).append((name, effects))
+    cmd = data.commands_mpa
+    for (dead, tau, offset), members in groups.items():
+        if any(dead):
+            tau_all = np.asarray(tau)
+            equivalent = rg.equivalent_commands(cmd, period, tau_all, np.asarray(dead))
+            commands = equivalent[start:]
+            members = [(nm, tuple(effects) + (make_effect("pneumatic_delay", "all", 0.0),)) for nm, effects in members]
+        else:
+            tau_all = np.asarray(PlantModel.build(params).time_constant_s)
+            commands = cmd[start:]
+        if data.measured_pressure_mpa is not None:
+            p0 = data.measured_pressure_mpa[start]
+        else:
+            p0 = rg.regulator_pressure(cmd, period, tau_all, np.asarray(dead))[start]
         models = [PlantModel.build(params, effects) for _n, effects in members]
-        plant = BatchPlant(PlantModel.stack(models), period)
-        # A sensor offset moves the measured start too: the true start is measured minus offset.
-        res = plant.replay(data.commands_mpa, q1 - offset[0], q2 - offset[1], v1, v2, pressure_mpa=p0)
+        q = motion.q[start] - np.asarray(offset)
+        qd = motion.qd[start]
+        sensors = replay_models(models, commands, period, (float(q[0]), float(q[1]), float(qd[0]), float(qd[1])), p0)
         for b, (name, _effects) in enumerate(members):
-            out[name] = np.stack([res.hip_sensor_rad[b], res.knee_sensor_rad[b]], axis=1)
+            sim = np.full((n, 2), np.nan)
+            sim[start:] = sensors[b]
+            out[name] = sim
+    return out
+
+
+# Below this many variants in a group the plain-Python plant, one variant after the other, is
+# faster than the numpy batch (whose cost per plant step is almost all interpreter overhead on
+# small arrays: ~20 s for a 20 s log whatever B, against ~0.4 s per variant). A faster batch
+# kernel lowers this number; the results are the same (tests/test_diagnosis.py holds them equal).
+BATCH_MIN_VARIANTS = 32
+
+
+def replay_models(models, commands: np.ndarray, period: float, state, p0) -> np.ndarray:
+    """Sensor angles without noise (true + offset), (B, N, 2), of each model under ``commands``
+    (N, 6), all from one state (hip_rad, knee_rad, hip_rad_s, knee_rad_s) and regulator outputs."""
+    n = len(commands)
+    if len(models) >= BATCH_MIN_VARIANTS:
+        res = BatchPlant(PlantModel.stack(models), period).replay(commands, *state, pressure_mpa=p0)
+        return np.stack([res.hip_sensor_rad, res.knee_sensor_rad], axis=-1)
+    from controller.sim.plant import Plant
+
+    out = np.empty((len(models), n, 2))
+    rows = commands.tolist()
+    for b, model in enumerate(models):
+        plant = Plant(model, period)
+        plant.reset(*state, pressure_mpa=p0)
+        o1, o2 = model.sensor_offset_rad
+        st = plant.state
+        res = out[b]
+        for k in range(n):
+            res[k, 0] = st.hip_rad + o1
+            res[k, 1] = st.knee_rad + o2
+            plant.command(rows[k])
+            plant.advance_to((k + 1) * period)
+            st = plant.state
     return out
 
 

@@ -30,9 +30,11 @@ from controller.model.pam import PamModel
 from controller.sim.effects import ESTIMATE_KEYS, coulomb_torque_nm, hysteresis_force_n
 
 # Realistic search ranges of the grid-fitted causes (a rig outside them is not this orthosis).
-LAG_GRID_S = np.geomspace(0.01, 0.6, 41)
-DELAY_GRID_S = np.linspace(0.0, 0.2, 41)
-OFFSET_GRID_RAD = np.linspace(-0.25, 0.25, 51)
+LAG_GRID_S = np.geomspace(0.01, 0.6, 25)
+DELAY_GRID_S = np.linspace(0.0, 0.2, 21)
+OFFSET_GRID_RAD = np.linspace(-0.25, 0.25, 26)
+# The smoothed motion has no content above ~10 Hz: the fits use every row of a 50 Hz grid.
+FIT_RATE_HZ = 50.0
 
 
 def smoothing_window(rate_hz: float, seconds: float = 0.15) -> int:
@@ -65,6 +67,25 @@ def regulator_pressure(cmd: np.ndarray, period_s: float, tau_s, delay_s=0.0, sup
         p, _ = lfilter([1.0], [1.0, -a], w, zi=[a * start[i]])
         out[0, i] = start[i]
         out[1:, i] = p[:-1]
+    return out
+
+
+def equivalent_commands(cmd: np.ndarray, period_s: float, tau_s, delay_s) -> np.ndarray:
+    """Commands without dead time that bring a lag ``tau_s`` regulator to the same outputs at every
+    control period boundary as ``cmd`` with dead time ``delay_s`` (the exact discretization's
+    per-period input, divided by its gain)."""
+    n, m = cmd.shape
+    tau = np.broadcast_to(np.asarray(tau_s, dtype=float), (m,))
+    delay = np.broadcast_to(np.asarray(delay_s, dtype=float), (m,))
+    out = np.empty_like(cmd, dtype=float)
+    for i in range(m):
+        whole = int(math.floor(delay[i] / period_s + 1e-9))
+        frac = delay[i] / period_s - whole
+        u = np.concatenate([np.full(whole + 1, cmd[0, i]), cmd[:, i]])[: n + 1]
+        a = math.exp(-period_s / tau[i])
+        a1 = math.exp(-frac * period_s / tau[i])
+        a2 = math.exp(-(1.0 - frac) * period_s / tau[i])
+        out[:, i] = (a2 * (1.0 - a1) * u[:-1] + (1.0 - a2) * u[1:]) / (1.0 - a)
     return out
 
 
@@ -287,7 +308,7 @@ class Fit:
 
 
 def fit_set(prob: Problem, cands: tuple[Candidate, ...], start: tuple[float, ...] | None = None,
-            sweeps: int = 3) -> Fit:
+            sweeps: int = 2) -> Fit:
     """Fit a set of candidates jointly on the training rows (alternating), judge on held-out."""
     tr, ho = prob.train, prob.held
     thetas = [c.nominal for c in cands] if start is None else list(start)
@@ -301,7 +322,7 @@ def fit_set(prob: Problem, cands: tuple[Candidate, ...], start: tuple[float, ...
     return Fit(tuple(cands), tuple(thetas), sse(prob, total_tr, tr), sse(prob, total_ho, ho))
 
 
-def screen(prob: Problem, top_k: int = 8) -> tuple[list[Fit], list[Fit], float, float]:
+def screen(prob: Problem, top_k: int = 6) -> tuple[list[Fit], list[Fit], float, float]:
     """Every single candidate, then pairs among the best ``top_k`` singles.
 
     Returns (singles, pairs) sorted by held-out misfit, and the nominal train / held-out misfit."""

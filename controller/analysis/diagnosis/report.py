@@ -87,7 +87,7 @@ def _figures(diag: Diagnosis, folder: Path) -> list[str]:
     names.append("replay.png")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 6))
-    rows = t >= diag.split["settle_s"]
+    rows = np.isfinite(s["nominal_rad"][:, 0])
     for j in range(2):
         e_nom = s["nominal_rad"][:, j] - s["measured_rad"][:, j]
         e_ext = s["extended_rad"][:, j] - s["measured_rad"][:, j]
