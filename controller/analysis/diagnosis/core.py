@@ -54,6 +54,10 @@ REMAINDER_FRACTION = 0.08
 PARTLY_GAIN = 0.3  # below this held-out gain nothing is a finding
 PAIR_MIN_EXTRA_GAIN = 0.35  # a second cause must remove this part of what the first leaves
 MAX_EXTRA_REPLAYS = 2
+REPLAY_PAIRS_WITH_LEAD = 3
+REFINE_STEP = 0.1  # the sensitivity step: a tenth of the estimated change from nominal
+REFINE_LIMIT = 0.5  # a refinement moves an estimate by at most half its change from nominal
+REFINED_SETS = 3
 AMBIGUOUS_RATIO = 1.15  # two sets whose held-out RMSE is within this ratio explain equally well
 
 # What separates two causes that explain a log equally well.
@@ -198,17 +202,14 @@ def _round_estimate(cause: str, value: float) -> float:
     return float(f"{value:.4g}")
 
 
-def _set_effects(fit: rg.Fit, scale: float = 1.0, which: int | None = None) -> tuple[Effect, ...]:
+def _effects_for(fit: rg.Fit, thetas) -> tuple[Effect, ...]:
     out = []
-    for i, (c, t) in enumerate(zip(fit.candidates, fit.thetas)):
-        v = t
-        if which is None or which == i:
-            v = c.nominal + (t - c.nominal) * scale if c.cause not in ("sensor_offset",) else t * scale
+    for c, v in zip(fit.candidates, thetas):
         lo, hi = c.bounds
-        v = min(max(v, lo), hi)
+        v = min(max(float(v), lo), hi)
         if c.cause == "supply_limit":
             v = min(v, c.nominal)
-        out.append(make_effect(c.cause, c.where, float(v)))
+        out.append(make_effect(c.cause, c.where, v))
     return tuple(out)
 
 
@@ -291,36 +292,72 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
                 continue
             extra += 1
         chosen_fits.append(f)
-    for f in [f for f in pairs if not _is_null(f) and f.held_sse < nom_ho]:
-        if len(chosen_pairs) >= 2:
-            break
+    lead = chosen_fits[0].candidates[0].name if chosen_fits else None
+    with_lead = [f for f in pairs if lead in f.names]
+    others = [f for f in pairs if lead not in f.names]
+    # Pairs with the leading single (a second fault behind the first) and the best other pair.
+    ranked = with_lead[:REPLAY_PAIRS_WITH_LEAD] + others[:1]
+    for f in [f for f in ranked if not _is_null(f) and f.held_sse < nom_ho]:
         if own_replay(f):
             if extra >= MAX_EXTRA_REPLAYS + 1:
                 continue
             extra += 1
         chosen_pairs.append(f)
-    for f in chosen_fits:
-        for s in _scales(f):
-            sets.append((f"{'+'.join(f.names)}@{s}", f, _set_effects(f, s)))
-    for f in chosen_pairs:
-        sets.append((f"{'+'.join(f.names)}@1.0", f, _set_effects(f)))
     start = int(np.searchsorted(t, max(SETTLE_S, split_t - REPLAY_LEAD_S - REPLAY_TRAIN_S)))
     lead_end = t[start] + REPLAY_LEAD_S
     train_r = train & (t >= lead_end)
     if not np.any(train_r):
         train_r = train
+    # Round 1: each set at its regression estimate and, per refinable member, one step away (the
+    # replay's sensitivity to it); round 2: the best sets at their Gauss-Newton refinement.
+    chosen = chosen_fits + chosen_pairs
+    steps: dict[int, list[tuple[int, float]]] = {}
+    for k, f in enumerate(chosen):
+        sets.append((f"set{k}", f, _effects_for(f, f.thetas)))
+        steps[k] = []
+        if own_replay(f):
+            continue
+        for i, (c, th) in enumerate(zip(f.candidates, f.thetas)):
+            h = REFINE_STEP * (th - c.nominal)
+            if abs(h) < 1e-9:
+                continue
+            thetas = list(f.thetas)
+            thetas[i] = th + h
+            sets.append((f"set{k}/{i}", f, _effects_for(f, thetas)))
+            steps[k].append((i, h))
     sims = _replay(params, sets, data, period, motion, start)
+    err = {name: sim - y for name, sim in sims.items()}  # (N, 2) simulated sensor minus measured
+
+    def total(name, rows):
+        return float(np.sqrt(np.mean(err[name][rows] ** 2)))
+
+    refined = []
+    for k, f in enumerate(chosen):
+        base = err[f"set{k}"][train_r].ravel()
+        thetas = list(f.thetas)
+        if steps[k]:
+            jac = np.stack([(err[f"set{k}/{i}"][train_r].ravel() - base) / h for i, h in steps[k]], axis=1)
+            delta, *_ = np.linalg.lstsq(jac, -base, rcond=None)
+            for (i, h), d in zip(steps[k], delta):
+                span = abs(thetas[i] - f.candidates[i].nominal)
+                thetas[i] = float(np.clip(thetas[i] + d, thetas[i] - REFINE_LIMIT * span, thetas[i] + REFINE_LIMIT * span))
+            predicted = float(np.sqrt(np.mean((base + jac @ delta) ** 2)))
+        else:
+            predicted = total(f"set{k}", train_r)
+        refined.append((predicted, k, thetas))
+    refined.sort(key=lambda r: r[0])
+    finals = {f"final{k}": th for _p, k, th in refined[:REFINED_SETS] if steps[k]}
+    if finals:
+        second = [(name, chosen[int(name[5:])], _effects_for(chosen[int(name[5:])], th)) for name, th in finals.items()]
+        sims2 = _replay(params, second, data, period, motion, start)
+        err.update({name: sim - y for name, sim in sims2.items()})
     clock["replay"] = _time.perf_counter()
 
-    err = {name: sim - y for name, sim in sims.items()}  # (N, 2) simulated sensor minus measured
     def rmse(name, rows):
         return np.sqrt(np.mean(err[name][rows] ** 2, axis=0))
 
     def sysm(name, rows):
         return systematic_rad(rmse(name, rows), sigma)
-
-    def total(name, rows):
-        return float(np.sqrt(np.mean(err[name][rows] ** 2)))
 
     nom_held = rmse("nominal", held)
     nom_sys = sysm("nominal", held)
@@ -328,19 +365,16 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     rows_report = (t >= lead_end) & inner
     residual_info = characterize(err["nominal"], y, data.ref_rad, motion, sigma, rows_report, rate, dyn)
 
-    # Refine each replayed candidate on the training part (parabola through the 0.9 / 1.0 / 1.1 runs).
     table: list[dict] = []
     replayed: list[dict] = []
-    for f in chosen_fits:
-        scales = _scales(f)
-        names = [f"{'+'.join(f.names)}@{s}" for s in scales]
-        costs = [total(nm, train_r) for nm in names]
-        best_i = int(np.argmin(costs))
-        replayed.append({"fit": f, "name": names[best_i], "scale": scales[best_i],
-                         "held": total(names[best_i], held), "train": costs[best_i]})
-    for f in chosen_pairs:
-        nm = f"{'+'.join(f.names)}@1.0"
-        replayed.append({"fit": f, "name": nm, "scale": 1.0, "held": total(nm, held), "train": total(nm, train_r)})
+    for k, f in enumerate(chosen):
+        options = [(f"set{k}", list(f.thetas))]
+        if f"final{k}" in finals:
+            options.append((f"final{k}", finals[f"final{k}"]))
+        # the better on the training part; the held-out part judges it
+        name, thetas = min(options, key=lambda o: total(o[0], train_r))
+        replayed.append({"fit": f, "name": name, "thetas": thetas, "held": total(name, held),
+                         "train": total(name, train_r)})
     nominal_total = total("nominal", held)
     for f in singles + pairs:
         entry = {"causes": [{"cause": c.cause, "where": c.where, "estimate": {c.key: _round_estimate(c.cause, th)}}
@@ -374,7 +408,7 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
         if gain >= PARTLY_GAIN:
             ext_name = best["name"]
             fit = best["fit"]
-            effects = _set_effects(fit, best["scale"]) if len(fit.candidates) == 1 else _set_effects(fit)
+            effects = _effects_for(fit, best["thetas"])
             # each finding's own gain: the set without it
             for i, e in enumerate(effects):
                 own = gain if len(effects) == 1 else _own_gain(i, fit, best, err, held, nominal_total, pairs_r, singles_r)
@@ -385,11 +419,11 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
             for r in singles_r + pairs_r:
                 if r is best or r["fit"].names == best["fit"].names:
                     continue
-                if r["held"] <= AMBIGUOUS_RATIO * best["held"] and set(r["fit"].names) != set(best["fit"].names):
+                if r["held"] <= AMBIGUOUS_RATIO * best["held"] and not set(r["fit"].names) <= set(best["fit"].names):
                     causes = {c.cause for c in r["fit"].candidates} | {c.cause for c in fit.candidates}
                     ambiguity.append({
                         "alternative": [{"cause": c.cause, "where": c.where, "estimate": {c.key: _round_estimate(c.cause, th)}}
-                                        for c, th in zip(r["fit"].candidates, r["fit"].thetas)],
+                                        for c, th in zip(r["fit"].candidates, r["thetas"])],
                         "held_out_rmse_rad": r["held"],
                         "chosen_held_out_rmse_rad": best["held"],
                         "experiment": _experiment(causes),
@@ -407,7 +441,7 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     sentence = _sentence(verdict, findings, nom_held, ext_held, sigma, residual_info, remaining, ambiguity)
     clock["end"] = _time.perf_counter()
     j = {k: v for k, v in zip(JOINT_NAMES, (0, 1))}
-    series = {"replay_from_s": float(t[start]), "time_s": t, "measured_rad": y, "nominal_rad": sims["nominal"], "extended_rad": sims[ext_name],
+    series = {"replay_from_s": float(t[start]), "time_s": t, "measured_rad": y, "nominal_rad": err["nominal"] + y, "extended_rad": err[ext_name] + y,
               "ref_rad": data.ref_rad, "held": held, "train": train}
     return Diagnosis(
         verdict=verdict,
@@ -430,13 +464,6 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
                   "replayed_variants": len(sets)},
         series=series,
     )
-
-
-def _scales(f: rg.Fit) -> tuple[float, ...]:
-    """Estimates replayed: a cause needing a replay of its own only at its regression estimate."""
-    if any(c.cause in ("pneumatic_delay", "sensor_offset") for c in f.candidates):
-        return (1.0,)
-    return (0.9, 1.0, 1.1)
 
 
 def _own_gain(i, fit, best, err, held, nominal_total, pairs_r, singles_r) -> float:

@@ -331,11 +331,25 @@ def screen(prob: Problem, top_k: int = 6) -> tuple[list[Fit], list[Fit], float, 
     singles = sorted((fit_set(prob, (c,)) for c in prob.candidates), key=lambda f: f.held_sse)
     best = [f for f in singles if f.held_sse < nom_ho][:top_k]
     pairs = []
+    seen = set()
+
+    def add(fa: Fit, fb: Fit) -> None:
+        ca, cb = fa.candidates[0], fb.candidates[0]
+        if ca.cause == cb.cause and (ca.where == "all" or cb.where == "all" or ca.where == cb.where):
+            return  # the same cause twice over the same muscles
+        key = frozenset((ca.name, cb.name))
+        if key in seen:
+            return
+        seen.add(key)
+        pairs.append(fit_set(prob, (ca, cb), (fa.thetas[0], fb.thetas[0])))
+
+    # The best single with every other cause (a second fault hides behind the first), then pairs
+    # among the best few.
+    if best:
+        for f in singles[1:]:
+            add(best[0], f)
     for a in range(len(best)):
         for b in range(a + 1, len(best)):
-            ca, cb = best[a].candidates[0], best[b].candidates[0]
-            if ca.cause == cb.cause and (ca.where == "all" or cb.where == "all"):
-                continue  # the same cause twice over the same muscles
-            pairs.append(fit_set(prob, (ca, cb), (best[a].thetas[0], best[b].thetas[0])))
+            add(best[a], best[b])
     pairs.sort(key=lambda f: f.held_sse)
     return singles, pairs, nom_tr, nom_ho
