@@ -44,6 +44,7 @@ SETTLE_S = 2.0  # left out at the start: the transient from an unrecorded initia
 REPLAY_LEAD_S = 3.0
 REPLAY_TRAIN_S = 6.0
 HELD_OUT_FRACTION = 0.4
+HELD_OUT_MAX_S = 20.0  # a long log's held-out part stops growing (the replay's cost grows with it)
 MIN_DURATION_S = 8.0
 # A discrepancy is real when the systematic residual exceeds the sensor noise on some joint.
 NOISE_MULTIPLE = 1.0
@@ -236,7 +237,7 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     # Parts: settle | training | held-out; the smoothing's edge rows out of every part.
     edge = rg.smoothing_window(rate)
     settle = t >= SETTLE_S
-    split_t = t[-1] - HELD_OUT_FRACTION * (t[-1] - SETTLE_S)
+    split_t = t[-1] - min(HELD_OUT_FRACTION * (t[-1] - SETTLE_S), HELD_OUT_MAX_S)
     inner = np.zeros(n, dtype=bool)
     inner[edge:n - edge] = True
     train = settle & (t < split_t) & inner
@@ -311,6 +312,12 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
     # Round 1: each set at its regression estimate and, per refinable member, one step away (the
     # replay's sensitivity to it); round 2: the best sets at their Gauss-Newton refinement.
     chosen = chosen_fits + chosen_pairs
+    # The nominal model first: when it explains the data to the noise, no candidate is replayed.
+    err = {"nominal": _replay(params, sets, data, period, motion, start)["nominal"] - y}
+    sets = []
+    nominal_sys = systematic_rad(np.sqrt(np.mean(err["nominal"][held] ** 2, axis=0)), sigma)
+    if not np.any(nominal_sys > np.maximum(NOISE_MULTIPLE * sigma, ABS_FLOOR_RAD)):
+        chosen = []
     steps: dict[int, list[tuple[int, float]]] = {}
     for k, f in enumerate(chosen):
         sets.append((f"set{k}", f, _effects_for(f, f.thetas)))
@@ -325,8 +332,8 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
             thetas[i] = th + h
             sets.append((f"set{k}/{i}", f, _effects_for(f, thetas)))
             steps[k].append((i, h))
-    sims = _replay(params, sets, data, period, motion, start)
-    err = {name: sim - y for name, sim in sims.items()}  # (N, 2) simulated sensor minus measured
+    sims = _replay(params, sets, data, period, motion, start) if sets else {}
+    err.update({name: sim - y for name, sim in sims.items()})  # (N, 2) simulated sensor minus measured
 
     def total(name, rows):
         return float(np.sqrt(np.mean(err[name][rows] ** 2)))
@@ -381,7 +388,7 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
                             for c, th in zip(f.candidates, f.thetas)],
                  "regression_gain_percent": round(100.0 * (1.0 - math.sqrt(f.held_sse / nom_ho)) if nom_ho > 0 else 0.0, 2)}
         for r in replayed:
-            if r["fit"] is f:
+            if r["fit"] is f and nominal_total > 0:
                 entry["replay_gain_percent"] = round(100.0 * (1.0 - r["held"] / nominal_total), 2)
                 entry["held_out_rmse_rad"] = r["held"]
         table.append(entry)
@@ -461,7 +468,7 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
                "train_rows": int(train.sum()), "held_out_rows": int(held.sum())},
         timing_s={"regression": clock["regression"] - clock["start"], "replay": clock["replay"] - clock["regression"],
                   "total": clock["end"] - clock["start"], "candidate_fits": len(singles) + len(pairs),
-                  "replayed_variants": len(sets)},
+                  "replayed_variants": len(err)},
         series=series,
     )
 

@@ -257,10 +257,21 @@ def sse(prob: Problem, torque: np.ndarray, rows: np.ndarray) -> float:
     return float(np.sum(_accel(prob, torque, rows) ** 2))
 
 
+def _grid_delta(c: Candidate, theta: float, rows: np.ndarray) -> np.ndarray:
+    """Delta(theta) of a grid candidate, remembered per (theta, row set): pair fits revisit the
+    same grid values many times."""
+    cache = c.__dict__.setdefault("_cache", {})
+    key = (float(theta), id(rows))
+    out = cache.get(key)
+    if out is None:
+        out = cache[key] = c.delta(theta, rows)
+    return out
+
+
 def _delta(c: Candidate, theta: float, rows: np.ndarray) -> np.ndarray:
     if c.kind == "linear":
         return (theta - c.nominal) * c.phi[rows]
-    return c.delta(theta, rows)
+    return _grid_delta(c, theta, rows)
 
 
 def fit_one(prob: Problem, c: Candidate, base: np.ndarray, rows: np.ndarray) -> tuple[float, float]:
@@ -277,7 +288,7 @@ def fit_one(prob: Problem, c: Candidate, base: np.ndarray, rows: np.ndarray) -> 
         r = b + (theta - c.nominal) * a
         return theta, float(r @ r)
     grid = c.grid
-    costs = np.array([sse(prob, base + c.delta(t, rows), rows) for t in grid])
+    costs = np.array([sse(prob, base + _grid_delta(c, t, rows), rows) for t in grid])
     k = int(np.argmin(costs))
     theta = float(grid[k])
     if 0 < k < len(grid) - 1:  # parabola through the three points (in the grid's own spacing)
@@ -289,7 +300,7 @@ def fit_one(prob: Problem, c: Candidate, base: np.ndarray, rows: np.ndarray) -> 
         if A > 0:
             cand = -B / (2 * A)
             if x0 <= cand <= x2:
-                c_cost = sse(prob, base + c.delta(cand, rows), rows)
+                c_cost = sse(prob, base + _grid_delta(c, cand, rows), rows)
                 if c_cost < costs[k]:
                     return float(cand), c_cost
     return theta, float(costs[k])
