@@ -133,3 +133,14 @@ def test_the_plain_and_the_batched_replay_agree():
     finally:
         core.BATCH_MIN_VARIANTS = saved
     assert np.max(np.abs(plain - batched)) < 1e-9
+
+
+def test_an_ambiguity_is_named_with_the_experiment_that_separates_it(tmp_path):
+    """On one sine frequency an extra thigh mass and a passive hip spring act alike (issue 9)."""
+    data = session_log(tmp_path, "sine", ["extra_mass:thigh=0.7"], 51, duration_s=14.0)
+    diag = diagnose(data, PARAMS)
+    assert diag.findings[0].cause == "extra_mass"
+    alternatives = [(c["cause"], c["where"]) for a in diag.ambiguity for c in a["alternative"]]
+    assert ("passive_stiffness", "hip") in alternatives
+    assert any("frequency" in a["experiment"] for a in diag.ambiguity)
+    assert "passive_stiffness" in diag.sentence

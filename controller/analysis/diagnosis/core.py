@@ -423,10 +423,13 @@ def diagnose(data: LogData, params: OrthosisParams, progress: Callable[[str], No
                                         100.0 * own))
             findings.sort(key=lambda f: -f.gain_percent)
             # equally good alternatives
-            for r in singles_r + pairs_r:
-                if r is best or r["fit"].names == best["fit"].names:
-                    continue
-                if r["held"] <= AMBIGUOUS_RATIO * best["held"] and not set(r["fit"].names) <= set(best["fit"].names):
+            listed: list[set] = []
+            for r in sorted(singles_r + pairs_r, key=lambda r: (len(r["fit"].candidates), r["held"])):
+                mine, chosen_names = set(r["fit"].names), set(best["fit"].names)
+                if mine <= chosen_names or chosen_names <= mine or any(x <= mine for x in listed):
+                    continue  # the chosen set itself, more of it, or an alternative already named
+                if r["held"] <= AMBIGUOUS_RATIO * best["held"]:
+                    listed.append(mine)
                     causes = {c.cause for c in r["fit"].candidates} | {c.cause for c in fit.candidates}
                     ambiguity.append({
                         "alternative": [{"cause": c.cause, "where": c.where, "estimate": {c.key: _round_estimate(c.cause, th)}}
@@ -580,7 +583,7 @@ def _sentence(verdict, findings, nom, ext, sigma, residual, remaining, ambiguity
              f"(hip / knee; {noise})")
     amb = ""
     if ambiguity:
-        alt = ", ".join(a["alternative"][0]["cause"] + f" ({a['alternative'][0]['where']})" for a in ambiguity[:2])
+        alt = ", ".join(" + ".join(f"{c['cause']} ({c['where']})" for c in a["alternative"]) for a in ambiguity[:2])
         amb = f" Equally good: {alt}; to separate them: {ambiguity[0]['experiment']}."
     if verdict == "explained":
         return f"Explained by {causes}: {gains}.{amb}"
