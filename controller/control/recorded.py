@@ -34,7 +34,8 @@ from typing import NamedTuple
 import numpy as np
 
 from controller.data import DEFAULT_WALK_FILE, packaged_text
-from controller.control.trajectories import RefArrays, RefSample, Trajectory, TrajectoryError, _check_positive
+from controller.control.trajectories import (DerivativeBounds, RefArrays, RefSample, Trajectory, TrajectoryError,
+                                             _check_positive)
 
 # Column names of FORMATS.md "Recorded trajectory" (matched case-insensitively, spaces stripped).
 TIME_COLUMN = "time_s"
@@ -124,6 +125,36 @@ def _short(token: str) -> str:
     return repr(text)
 
 
+# A walk moves the hip through ~40 deg of flexion and the knee through ~60 deg (shared
+# REFERENCE.md, Winter's normative gait). A _deg column whose every value lies within
+# +-RADIAN_LOOKALIKE_DEG and that moves less than MIN_WALK_MOTION_DEG holds radians; a _rad
+# column beyond +-MAX_FLEXION_RAD holds degrees. No joint of the orthosis flexes past 180 deg.
+MIN_WALK_MOTION_DEG = 5.0
+RADIAN_LOOKALIKE_DEG = 3.2
+MAX_FLEXION_RAD = math.pi
+
+
+def _check_units(name: str, column: str, data: np.ndarray, unit: str) -> None:
+    """Refuse a column whose numbers are plainly in the other unit (message in the file's units)."""
+    low, high = float(np.min(data)), float(np.max(data))
+    if unit == "deg":
+        if max(abs(low), abs(high)) <= RADIAN_LOOKALIKE_DEG and high - low < MIN_WALK_MOTION_DEG:
+            raise TrajectoryError(
+                f"recording {name}: {column} moves only {high - low:.2g} deg ({low:.3g} to {high:.3g}), far less "
+                f"than a walk (tens of degrees); these look like radians: name the column "
+                f"{column.removesuffix('_deg')}_rad, or convert to degrees"
+            )
+        if max(abs(low), abs(high)) > 180.0:
+            raise TrajectoryError(f"recording {name}: {column} reaches {low if abs(low) > abs(high) else high:.4g} deg; "
+                                  f"no joint flexes past 180 deg")
+    elif max(abs(low), abs(high)) > MAX_FLEXION_RAD:
+        raise TrajectoryError(
+            f"recording {name}: {column} reaches {low if abs(low) > abs(high) else high:.4g} rad "
+            f"({math.degrees(low if abs(low) > abs(high) else high):.0f} deg); these look like degrees: name the "
+            f"column {column.removesuffix('_rad')}_deg"
+        )
+
+
 def parse_recording(reader, name: str) -> Recording:
     """Parse CSV rows (an iterator of lists of cells, header first) of a recording named ``name``."""
     header = next(reader, None)
@@ -204,6 +235,8 @@ def parse_recording(reader, name: str) -> Recording:
     time_s = np.array(values[0])
     hip_flexion = np.array(values[1])
     knee_flexion = np.array(values[2])
+    for (column, _), data, joint in zip(wanted[1:], (hip_flexion, knee_flexion), ("hip", "knee")):
+        _check_units(name, column, data, units[joint])
     if units["hip"] == "deg":
         hip_flexion = np.radians(hip_flexion)
     if units["knee"] == "deg":
@@ -595,6 +628,32 @@ class RecordedTrajectory(Trajectory):
             accelerations.append(-w * w * (cos_kx @ (k * k * a) + sin_kx @ (k * k * b)))
         out += positions + velocities + accelerations
         return RefArrays(*out)
+
+    def in_file_terms(self, joint: str, time_s: float, rom_rad: tuple[float, float] | None = None) -> str:
+        """A point of the replay said in the recording's own terms: clinical flexion in the file's
+        unit (degrees unless its columns were radians) and the recording's clock, with the
+        range of motion in the same terms (for messages about a recorded walk)."""
+        c = self.cycle
+        ref = self.sample(time_s)
+        q = ref.hip_rad if joint == "hip" else ref.knee_rad
+        to_flexion = (lambda v: 0.5 * math.pi - v) if joint == "hip" else (lambda v: v)
+        degrees = c.angle_unit != "rad"
+        shown = (lambda v: f"{math.degrees(v):.1f} deg") if degrees else (lambda v: f"{v:.3f} rad")
+        phase = (time_s / self._period_s) % 1.0
+        file_time = c.start_time_s + phase * c.period_s
+        text = f"{joint} flexion {shown(to_flexion(q))} at {file_time:.2f} s of {c.source}"
+        if rom_rad is not None:
+            lo, hi = sorted((to_flexion(rom_rad[0]), to_flexion(rom_rad[1])))
+            text += f"; the orthosis allows {shown(lo)} to {shown(hi)} of {joint} flexion"
+        return text
+
+    def derivative_bounds(self) -> DerivativeBounds:
+        # |a cos + b sin| <= hypot(a, b) per harmonic; the n-th derivative multiplies it by (k w)^n.
+        k, w = self._k, self._w
+        out = []
+        for n in (1, 2, 3):
+            out.append(tuple(float(np.sum(np.hypot(a, b) * (k * w) ** n)) for a, b in (self._hip, self._knee)))
+        return DerivativeBounds(*out)
 
     def describe(self) -> dict:
         c = self.cycle
