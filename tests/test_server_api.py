@@ -453,5 +453,9 @@ def test_serve_refuses_a_remote_host_without_the_flag(capsys):
     assert main(["serve", "--host", "0.0.0.0"]) == 2
     err = capsys.readouterr().err
     assert "--allow-remote" in err and len(err.strip().splitlines()) == 1
-    assert main(["serve", "--device", "hardware"]) == 2
+    # The hardware device's options: meaningless without it, and a bad device file is refused before serving.
+    assert main(["serve", "--device-address", "127.0.0.1:47100"]) == 2
+    assert "need --device hardware" in capsys.readouterr().err
+    assert main(["serve", "--device", "hardware", "--device-params", "/nonexistent/device.toml"]) == 2
+    assert "device.toml" in capsys.readouterr().err
     assert main(["reindex", "--sessions-dir", "/nonexistent/airgait"]) == 2

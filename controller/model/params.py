@@ -102,7 +102,8 @@ class Pam(_Strict):
     def _pulls_and_rises_with_pressure(self) -> "Pam":
         """Over the characterized range the model must describe a muscle: at the top pressure it
         pulls (positive, finite force) and its force still rises with pressure there, at every
-        characterized contraction (so the physical branch the inverse uses exists)."""
+        characterized contraction (so the physical branch the inverse uses exists); uncontracted,
+        it pulls harder inflated than vented."""
         a1, a2, a3, a4, a5, a6, a7, a8, a9 = self.coefficients
         x = self.characterized_pressure_max_mpa
         for step in range(31):
@@ -121,7 +122,11 @@ class Pam(_Strict):
             if force > MAX_PAM_FORCE_N:
                 raise ValueError(f"coefficients: the force model gives {force:.4g} N {where}, more than any PAM "
                                  f"pulls ({MAX_PAM_FORCE_N:g} N); are the units N and MPa?")
-            if slope <= 0.0 or force <= force0:
+            # Rising at the top pressure everywhere (the inverse's physical branch exists); and at
+            # zero contraction pulling harder at the top pressure than vented. Near a muscle's
+            # largest contraction a fit of a real muscle may give a vented force above the inflated
+            # one (both near zero in truth): that alone is not implausible.
+            if slope <= 0.0 or (step == 0 and force <= force0):
                 raise ValueError(
                     f"coefficients: the force model does not rise with pressure {where} "
                     f"(dF/dp = {slope:.4g} N/MPa; F = {force0:.4g} N at 0 MPa, {force:.4g} N at {x:g} MPa)"

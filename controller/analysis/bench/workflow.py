@@ -154,9 +154,10 @@ def params_text_for_fit(fit: SurfaceFit, data: files.BenchData, source: str, bas
     coefficients and the characterized ranges in its [pam] section.
 
     The characterized contraction range is the bench's, shrunk (in 0.5 % steps, at most to 80 %
-    of it) to where the fitted surface still describes a muscle that pulls harder with pressure,
-    as the parameter schema demands: near a muscle's largest contraction its force is close to
-    zero at every pressure and a low-degree fit may fall with pressure there. The note in the
+    of it) to where the fitted surface still describes a muscle that pulls, and harder with
+    pressure, as the parameter schema demands: near a muscle's largest contraction its force is
+    close to zero at every pressure, and a low-degree fit may dip below zero or fall with pressure
+    there. The note in the
     file says when the range was shrunk. Anything else the schema refuses is refused here.
     """
     from controller.model.params import ParameterError, default_params_text, params_from_toml
@@ -169,7 +170,7 @@ def params_text_for_fit(fit: SurfaceFit, data: files.BenchData, source: str, bas
                 f"{fit.n_points} points")
         if contraction_max < bench_contraction_max:
             note += (f"; characterized contraction shrunk from {bench_contraction_max:.3f} to {contraction_max:.3f}, "
-                     "where the fit still rises with pressure")
+                     "where the fit still pulls and rises with pressure")
         text = files.params_text_with_pam(base, model_coefficients(fit), pressure_max, contraction_max, note)
         try:
             params_from_toml(text, f"the parameters fitted from {source}")  # refuse what the model would refuse
@@ -177,7 +178,8 @@ def params_text_for_fit(fit: SurfaceFit, data: files.BenchData, source: str, bas
         except ParameterError as error:
             if first_error is None:
                 first_error = error
-            if "does not rise with pressure" not in str(error) or contraction_max <= 0.8 * bench_contraction_max:
+            at_the_edge = "does not rise with pressure" in str(error) or "a PAM pulls" in str(error)
+            if not at_the_edge or contraction_max <= 0.8 * bench_contraction_max:
                 raise first_error from None
             contraction_max = round(contraction_max - 0.005, 6)
 
