@@ -150,11 +150,9 @@ def test_the_controllers_model_compensates_the_effects_section(params):
     from controller.analysis.diagnosis.extend import extended_params
     from controller.control.controllers import make_controller
     from controller.interface.device import Measurement
-    from controller.model.orthosis import COULOMB_SPEED_RAD_S, HYSTERESIS_SPEED_M_S, OrthosisModel
-    from controller.sim import effects as fx
+    from controller.model.orthosis import OrthosisModel
     from controller.sim.effects import parse_effects
 
-    assert (COULOMB_SPEED_RAD_S, HYSTERESIS_SPEED_M_S) == (fx.COULOMB_VELOCITY_RAD_S, fx.HYSTERESIS_VELOCITY_M_S)
     traj = TRAJECTORIES["sine"].build()
     ref = traj.sample(0.3)
     meas = Measurement(0.3, ref.hip_rad, ref.knee_rad)

@@ -539,13 +539,11 @@ def test_with_effects_the_emulator_plays_a_rig_unlike_the_model():
 def test_bad_hardware_inputs_get_one_line(capsys, argv, words):
     from app.cli import main
 
-    with pytest.raises(SystemExit) if argv[1] == "--loss" else _nothing():
+    try:
         code = main(argv)
-        assert code == 2
+    except SystemExit as exit_:  # argparse's own refusals, where they still exit
+        code = exit_.code
+    assert code == 2
     err = capsys.readouterr().err.strip()
     assert words in err and "\n" not in err and "Traceback" not in err
 
-
-@contextmanager
-def _nothing():
-    yield

@@ -94,6 +94,9 @@ def test_streaming_metrics_equal_the_whole_run_metrics(params, n, block, lag_s, 
                                                        flat):
     rng = np.random.default_rng(seed)
     t = np.arange(n) * DT
+    # Sessions search lags within half a period (the delay of a periodic signal is only defined
+    # modulo its period: a wider window ties lag 0 with lag -period on perfect tracking).
+    max_lag_s = min(max_lag_s, 0.45 / f)
     amp = 0.0 if flat else 0.4
     hip_ref, knee_ref = 1.57 + amp * np.sin(2 * np.pi * f * t), 0.4 + amp * np.cos(2 * np.pi * f * t)
     hip = 1.57 + amp * np.sin(2 * np.pi * f * (t - lag_s)) + rng.normal(0, noise, n)

@@ -24,7 +24,8 @@ def test_loop_keeps_time_and_stops_fast_under_api_load(tmp_path):
     assert r["failed_requests"] == 0 and r["stop_phase_failed_requests"] == 0 and r["stop_failures"] == 0
     assert r["requests"] >= 50 * 5  # every client kept polling (>= 1 request a second each)
     assert r["ws_rate_min_hz"] >= 12.5 and r["ws_older_messages"] == 0  # half of 25 Hz (the live test: >= 25)
-    assert r["periods"] == 1001
+    # 5 s at 200 Hz: 1001 periods of the run, and the approach from rest and the retreat around them.
+    assert r["periods"] >= 1001 + 200  # the approach alone lasts at least 1 s
     assert r["lateness_p99_ms"] < 2.0
     assert r["longest_overrun_streak"] <= 2
     assert r["stop_to_vent_p99_ms"] <= 100.0

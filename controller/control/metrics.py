@@ -37,6 +37,11 @@ class TrackingMetrics:
         return asdict(self)
 
 
+# A joint whose reference or measurement spans less than this has not moved (a nanoradian: far
+# below any sensor's resolution, far above floating-point rounding of a constant angle).
+STILL_RAD = 1e-9
+
+
 def delay_s(reference: np.ndarray, measured: np.ndarray, period_s: float, max_lag_s: float | None = None) -> float:
     """Delay of ``measured`` behind ``reference`` [s] by cross-correlation (positive: lags).
 
@@ -48,8 +53,8 @@ def delay_s(reference: np.ndarray, measured: np.ndarray, period_s: float, max_la
     r = np.asarray(reference, dtype=float) - np.mean(reference)
     m = np.asarray(measured, dtype=float) - np.mean(measured)
     n = len(r)
-    if n < 4 or np.std(r) == 0.0 or np.std(m) == 0.0:
-        return math.nan
+    if n < 4 or np.ptp(reference) <= STILL_RAD or np.ptp(measured) <= STILL_RAD:
+        return math.nan  # a signal that does not move has no delay (rounding noise is no motion)
     max_lag = int(min(n // 4, round((max_lag_s if max_lag_s is not None else n * period_s / 4) / period_s)))
     nfft = 1 << int(math.ceil(math.log2(n + max_lag + 1)))
     cross = np.fft.irfft(np.conj(np.fft.rfft(r, nfft)) * np.fft.rfft(m, nfft), nfft)  # sum_i r_i m_(i+l)
@@ -243,8 +248,8 @@ class _StreamingDelay:
 
     def delay_s(self, period_s: float, max_lag_s: float) -> float:
         n = self.n
-        if n < 4 or self.lo[0] == self.hi[0] or self.lo[1] == self.hi[1]:
-            return math.nan
+        if n < 4 or self.hi[0] - self.lo[0] <= STILL_RAD or self.hi[1] - self.lo[1] <= STILL_RAD:
+            return math.nan  # as delay_s: no motion, no delay
         ml = int(min(n // 4, round(max_lag_s / period_s), self.L))
         lags = np.arange(-ml, ml + 1)
         a = np.abs(lags)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from controller.model.effect_forms import coulomb_torque_nm, hysteresis_force_n
 from controller.model.dynamics import LegDynamics
 from controller.model.geometry import MuscleGeometry
 from controller.model.kinematics import ankle_position_m, hip_flexion_rad, knee_position_m
@@ -14,8 +14,6 @@ from controller.model.params import OrthosisParams, default_params
 
 # The smoothing speeds of the simulator's Coulomb friction and hysteresis
 # (controller/sim/effects.py, which this layer cannot import; tests hold them equal).
-COULOMB_SPEED_RAD_S = 0.05
-HYSTERESIS_SPEED_M_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -50,8 +48,8 @@ class OrthosisModel:
         """Torques the joints' Coulomb friction and passive stiffness exert (not the damping)."""
         fx = self.params.effects
         (c1, c2), (k1, k2) = fx.coulomb_nm, fx.stiffness_nm_per_rad
-        t1 = -k1 * (hip_rad - HANGING_POSTURE_RAD[0]) - c1 * math.tanh(hip_rad_s / COULOMB_SPEED_RAD_S)
-        t2 = -k2 * (knee_rad - HANGING_POSTURE_RAD[1]) - c2 * math.tanh(knee_rad_s / COULOMB_SPEED_RAD_S)
+        t1 = -k1 * (hip_rad - HANGING_POSTURE_RAD[0]) + coulomb_torque_nm(c1, hip_rad_s)
+        t2 = -k2 * (knee_rad - HANGING_POSTURE_RAD[1]) + coulomb_torque_nm(c2, knee_rad_s)
         return t1, t2
 
     def commanded_forces_n(self, forces_n, moment_arm_hip_m, moment_arm_knee_m, hip_rad_s: float,
@@ -65,7 +63,7 @@ class OrthosisModel:
             h = fx.hysteresis_n[i]
             if h:
                 lengthening = -(moment_arm_hip_m[i] * hip_rad_s + moment_arm_knee_m[i] * knee_rad_s)
-                f -= h * math.tanh(lengthening / HYSTERESIS_SPEED_M_S)
+                f -= hysteresis_force_n(h, lengthening)
             out.append(f)
         return tuple(out)
 

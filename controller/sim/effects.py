@@ -30,23 +30,9 @@ from pydantic import BaseModel, ConfigDict, model_validator
 
 from controller.model.facts import JOINT_NAMES, MUSCLE_NAMES, flatten_validation_error
 
-# The smooth forms of the effects with a sign: one definition for the plant, the diagnosis and
-# the bench fit. Hysteresis (force higher while the muscle lengthens, by a half-width) and
-# Coulomb friction (against the joint's velocity) are tanh-smoothed over these speeds.
-HYSTERESIS_VELOCITY_M_S = 0.01
-COULOMB_VELOCITY_RAD_S = 0.05
-
-
-def hysteresis_force_n(half_width_n, lengthening_m_s, tanh=math.tanh):
-    """Force added to a muscle's static force while it lengthens at ``lengthening_m_s`` [m/s]
-    (negative while it shortens): ``half_width_n * tanh(lengthening / 10 mm/s)``. Pass
-    ``tanh=np.tanh`` for arrays."""
-    return half_width_n * tanh(lengthening_m_s / HYSTERESIS_VELOCITY_M_S)
-
-
-def coulomb_torque_nm(torque_nm, velocity_rad_s, tanh=math.tanh):
-    """Coulomb friction torque opposing the joint's velocity, smoothed over 0.05 rad/s."""
-    return -torque_nm * tanh(velocity_rad_s / COULOMB_VELOCITY_RAD_S)
+from controller.model.effect_forms import (  # noqa: F401  (the effects' forms, re-exported)
+    COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S, coulomb_torque_nm, hysteresis_force_n,
+)
 
 Cause = Literal[
     "pneumatic_lag",

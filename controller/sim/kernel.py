@@ -25,7 +25,7 @@ import math
 
 from controller.model.facts import HANGING_HIP_RAD
 from controller.model.geometry_kernel import paths_into
-from controller.sim.effects import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S
+from controller.model.effect_forms import COULOMB_VELOCITY_RAD_S, HYSTERESIS_VELOCITY_M_S
 
 COMPILED = not __file__.endswith(".py")
 # The effects' smoothing speeds (controller/sim/effects.py) as reciprocals: a multiplication is
