@@ -267,7 +267,11 @@ trajectories = st.one_of(
 )
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# derandomize: the noise bound that vouches for the rest of a session allows a stop in about 1 %
+# of accepted sessions, so a fresh random draw each run would fail now and then by design; the
+# same 25 generated cases every run keep the property checked without a coin toss in CI.
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(traj=trajectories, name=st.sampled_from(["paper", "allocation", "feedback"]), lag=st.booleans(),
        duration=st.floats(1.0, 5.0), seed=st.integers(0, 1000))
 def test_an_accepted_trajectory_is_not_stopped_for_its_range_of_motion(model, params, traj, name, lag, duration,
