@@ -20,9 +20,11 @@ red dashed, measured blue) are made from them.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -34,7 +36,8 @@ from controller.model.kinematics import ankle_path_m
 from controller.runtime.logs import read_log
 from controller.model.params import OrthosisParams
 from controller.runtime.files import load_params
-from controller.runtime.session import SessionConfig, SessionError, TrajectorySpec, run_session
+from controller.control.feasibility import DRY_RUN_CAP_S
+from controller.runtime.session import SessionConfig, SessionError, TrajectorySpec, prepare, run_session
 
 CONTROLLER_VARIANTS: tuple[tuple[str, bool], ...] = (
     ("paper", False), ("paper", True), ("allocation", False), ("allocation", True),
@@ -71,17 +74,72 @@ def variant_name(controller: str, lag: bool) -> str:
     return f"{controller}+lag" if lag else controller
 
 
-def _run_one(args: tuple) -> dict:
-    test, controller, lag, out_dir, params_file, seed = args
+@functools.lru_cache(maxsize=4)
+def _params(params_file: str | None) -> OrthosisParams:
+    """The parameter file, loaded once per process (a pool worker runs many sessions)."""
+    return load_params(params_file)
+
+
+def _nominal_key(test: Test) -> tuple:
+    """What the nominal dry run (feasibility check 4) of a test depends on besides the controller
+    variant, the parameters and the seed: the reference, the session's length, the co-contraction.
+    Not the effects: the dry run is on the nominal rig."""
+    return (test.spec.model_dump_json(), test.duration_s, test.base_force_n)
+
+
+def _session_is_the_dry_run(test: Test) -> bool:
+    """Whether this validation session can stand for its own nominal dry run (check 4).
+
+    The session runs on the nominal simulator (no effects) from the reference's first state with
+    the session's seed and the same safety layer: the very run check 4 simulates
+    (tests/test_feasibility.py checks the two give the same angles), but over the whole session.
+    If it completes, check 4 would have accepted it: within ``DRY_RUN_CAP_S`` the dry run refuses
+    only for a safety stop in the stretch it covers, or at the session's end, where no cycles are
+    left for its noise bound. A longer session keeps the dry run (its noise bound may refuse at
+    the cap what would complete)."""
+    return not test.effects and test.duration_s <= DRY_RUN_CAP_S
+
+
+def _run_group(args: tuple) -> list[dict]:
+    """The sessions of one controller variant on tests that share a nominal dry run, nominal first."""
+    tests, controller, lag, out_dir, params_file, seed = args
+    accepted = False  # the group's nominal dry run is known to accept (its own session completed)
+    rows = []
+    for test in tests:
+        row, completed_as_dry_run = _run_one(test, controller, lag, out_dir, params_file, seed, accepted)
+        accepted = accepted or completed_as_dry_run
+        rows.append(row)
+    return rows
+
+
+def _refused(test: Test, controller: str, lag: bool, reason: str) -> dict:
+    return {"test": test.key, "title": test.title, "controller": variant_name(controller, lag),
+            "ended": "refused", "reason": reason}
+
+
+def _run_one(test: Test, controller: str, lag: bool, out_dir: str, params_file: str | None, seed: int,
+             dry_run_accepted: bool = False) -> tuple[dict, bool]:
+    """One session as `airgait simulate` would run it: (row, whether it stood for its nominal dry
+    run and completed). ``dry_run_accepted``: check 4 is known to accept this reference and
+    controller (its nominal twin completed as its own dry run), so it is not redone."""
     cfg = SessionConfig(trajectory=test.spec, controller=controller, lag_compensation=lag,
                         duration_s=test.duration_s, seed=seed, effects=list(test.effects),
                         base_force_n=test.base_force_n,
                         params_file=params_file, name=f"{test.key}-{variant_name(controller, lag)}")
+    params = _params(params_file)
+    as_dry_run = _session_is_the_dry_run(test)
     try:
-        result = run_session(cfg, out_dir, overwrite=True)  # the validation's own sessions
+        prep = prepare(cfg, params, nominal_run=not (as_dry_run or dry_run_accepted))
+        result = run_session(cfg, out_dir, overwrite=True, prepared=prep)  # the validation's own sessions
     except SessionError as error:
-        return {"test": test.key, "title": test.title, "controller": variant_name(controller, lag),
-                "ended": "refused", "reason": str(error)}
+        return _refused(test, controller, lag, str(error)), False
+    if as_dry_run and result.loop.ended != "completed":
+        # Not completed: what check 4 would have said is not known from the session; ask it.
+        try:
+            prepare(cfg, params)
+        except SessionError as error:
+            shutil.rmtree(result.folder, ignore_errors=True)  # a refused session leaves no folder
+            return _refused(test, controller, lag, str(error)), False
     row = {
         "test": test.key,
         "title": test.title,
@@ -96,7 +154,15 @@ def _run_one(args: tuple) -> dict:
     arrays = read_log(result.folder).columns
     row["amplitude_ratio_hip"] = float(np.ptp(arrays["hip_rad"]) / max(np.ptp(arrays["hip_ref_rad"]), 1e-12))
     row["amplitude_ratio_knee"] = float(np.ptp(arrays["knee_rad"]) / max(np.ptp(arrays["knee_ref_rad"]), 1e-12))
-    return row
+    return row, as_dry_run and result.loop.ended == "completed"
+
+
+def _groups(tests: list[Test]) -> list[list[Test]]:
+    """Tests sharing a nominal dry run, in order; the nominal one (no effects) first in each."""
+    by_key: dict[tuple, list[Test]] = {}
+    for t in tests:
+        by_key.setdefault(_nominal_key(t), []).append(t)
+    return [sorted(g, key=lambda t: bool(t.effects)) for g in by_key.values()]
 
 
 def run_validation(out_dir: str | Path, params_file: str | None = None, seed: int = 0, workers: int | None = None,
@@ -107,29 +173,37 @@ def run_validation(out_dir: str | Path, params_file: str | None = None, seed: in
     sessions = out / "sessions"
     params = load_params(params_file)  # fail early, with the parameter file's own message
     tests = tests if tests is not None else paper_tests()
-    jobs = [(t, c, lag, str(sessions), params_file, seed) for t in tests for c, lag in variants]
+    jobs = [(tuple(g), c, lag, str(sessions), params_file, seed) for g in _groups(tests) for c, lag in variants]
+    # Longest first: the pool's last job is then a short one (2 cores, 40 jobs of 3-40 s simulated).
+    order = sorted(range(len(jobs)), key=lambda i: -sum(t.duration_s for t in jobs[i][0]))
     started = time.perf_counter()
     workers = workers if workers is not None else max(1, min(len(jobs), os.cpu_count() or 1))
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            rows = list(pool.map(_run_one, jobs))
-    else:
-        rows = [_run_one(j) for j in jobs]
-    elapsed = time.perf_counter() - started
-    verdicts = paper_verdicts(rows, params)
-    summary = {
-        "tests": [{"key": t.key, "title": t.title, "duration_s": t.duration_s, "effects": list(t.effects),
-                   "base_force_n": t.base_force_n, "trajectory": t.spec.model_dump(mode="json")} for t in tests],
-        "controllers": [variant_name(c, lag) for c, lag in variants],
-        "rows": rows,
-        "verdicts": verdicts,
-        "simulation_wall_s": elapsed,
-        "simulated_s": sum(t.duration_s for t in tests) * len(variants),
-    }
-    (out / "validation.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
-    (out / "validation.md").write_text(markdown_report(summary), encoding="utf-8")
-    if figures:
-        make_figures(summary, out / "figures", params)
+    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+    try:
+        if pool is not None:
+            done = dict(zip(order, pool.map(_run_group, [jobs[i] for i in order])))
+        else:
+            done = {i: _run_group(jobs[i]) for i in order}
+        by_key = {(r["test"], r["controller"]): r for rows in done.values() for r in rows}
+        rows = [by_key[(t.key, variant_name(c, lag))] for t in tests for c, lag in variants]
+        elapsed = time.perf_counter() - started
+        verdicts = paper_verdicts(rows, params)
+        summary = {
+            "tests": [{"key": t.key, "title": t.title, "duration_s": t.duration_s, "effects": list(t.effects),
+                       "base_force_n": t.base_force_n, "trajectory": t.spec.model_dump(mode="json")} for t in tests],
+            "controllers": [variant_name(c, lag) for c, lag in variants],
+            "rows": rows,
+            "verdicts": verdicts,
+            "simulation_wall_s": elapsed,
+            "simulated_s": sum(t.duration_s for t in tests) * len(variants),
+        }
+        (out / "validation.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+        (out / "validation.md").write_text(markdown_report(summary), encoding="utf-8")
+        if figures:
+            make_figures(summary, out / "figures", params, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     return summary
 
 
@@ -268,53 +342,80 @@ def markdown_report(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def make_figures(summary: dict, folder: Path, params: OrthosisParams) -> None:
-    """The paper's figures for every controller: input red dashed, measured blue."""
+def make_figures(summary: dict, folder: Path, params: OrthosisParams, pool=None) -> None:
+    """The paper's figures for every controller: input red dashed, measured blue.
+
+    ``pool``: an executor to draw each controller's figures in (they are independent)."""
+    rows = summary["rows"]
+    jobs = [(controller, [r for r in rows if r["controller"] == controller], folder, params.links)
+            for controller in summary["controllers"]]
+    if pool is not None:
+        pending = [pool.submit(_controller_figures, *job) for job in jobs]
+        _overview_figure(summary, folder)
+        for future in pending:
+            future.result()
+    else:
+        for job in jobs:
+            _controller_figures(*job)
+        _overview_figure(summary, folder)
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _controller_figures(controller: str, rows: list[dict], folder: Path, links) -> None:
+    """One controller's figures (sine.png, square.png, walk.png, mismatch.png, stiff_mismatch.png,
+    ankle.png), each log read once."""
+    plt = _pyplot()
+    out = folder / controller.replace("+", "_")
+    out.mkdir(parents=True, exist_ok=True)
+    mine = {r["test"]: r for r in rows}
+    logs = {k: read_log(r["session"]) for k, r in mine.items() if "session" in r}
+    sines = [k for k in mine if k.startswith("sine_") and k in logs]
+    if sines:
+        fig, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
+        for ax, key, letter in zip(axes.ravel(), sines, "abcd"):
+            _plot_joints(ax, logs[key], mine[key]["title"], letter)
+        fig.suptitle(f"Sine trajectories, {controller} controller")
+        fig.tight_layout()
+        fig.savefig(out / "sine.png", dpi=110)
+        plt.close(fig)
+    for key, name in (("square_0.5hz", "square"), ("walk_2s", "walk"), ("mismatch_0.5hz", "mismatch"),
+                      ("stiff_mismatch_0.5hz", "stiff_mismatch")):
+        if key in logs:
+            fig, ax = plt.subplots(figsize=(9, 4.5))
+            _plot_joints(ax, logs[key], f"{mine[key]['title']}, {controller}", None)
+            fig.tight_layout()
+            fig.savefig(out / f"{name}.png", dpi=110)
+            plt.close(fig)
+    if "walk_2s" in logs:
+        log = logs["walk_2s"]
+        keep = log.time_s >= 1.0
+        ref = ankle_path_m(links, log["hip_ref_rad"][keep], log["knee_ref_rad"][keep])
+        meas = ankle_path_m(links, log["hip_rad"][keep], log["knee_rad"][keep])
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.plot(ref[:, 0], ref[:, 1], "r--", label="input")
+        ax.plot(meas[:, 0], meas[:, 1], "b-", lw=1, label="measured")
+        ax.set_xlabel("x (forward) [m]")
+        ax.set_ylabel("y (up) [m]")
+        ax.set_aspect("equal")
+        ax.set_title(f"Ankle path, walk at 2 s cycle, {controller}")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "ankle.png", dpi=110)
+        plt.close(fig)
+
+
+def _overview_figure(summary: dict, folder: Path) -> None:
+    """One overview: worst joint RMSE per test and controller."""
+    plt = _pyplot()
     rows = summary["rows"]
-    links = params.links
-    for controller in summary["controllers"]:
-        out = folder / controller.replace("+", "_")
-        out.mkdir(parents=True, exist_ok=True)
-        mine = {r["test"]: r for r in rows if r["controller"] == controller}
-        sines = [k for k in mine if k.startswith("sine_") and "session" in mine[k]]
-        if sines:
-            fig, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
-            for ax, key, letter in zip(axes.ravel(), sines, "abcd"):
-                _plot_joints(ax, read_log(mine[key]["session"]), mine[key]["title"], letter)
-            fig.suptitle(f"Sine trajectories, {controller} controller")
-            fig.tight_layout()
-            fig.savefig(out / "sine.png", dpi=110)
-            plt.close(fig)
-        for key, name in (("square_0.5hz", "square"), ("walk_2s", "walk"), ("mismatch_0.5hz", "mismatch"),
-                          ("stiff_mismatch_0.5hz", "stiff_mismatch")):
-            if key in mine and "session" in mine[key]:
-                fig, ax = plt.subplots(figsize=(9, 4.5))
-                _plot_joints(ax, read_log(mine[key]["session"]), f"{mine[key]['title']}, {controller}", None)
-                fig.tight_layout()
-                fig.savefig(out / f"{name}.png", dpi=110)
-                plt.close(fig)
-        if "walk_2s" in mine and "session" in mine["walk_2s"]:
-            log = read_log(mine["walk_2s"]["session"])
-            keep = log.time_s >= 1.0
-            ref = ankle_path_m(links, log["hip_ref_rad"][keep], log["knee_ref_rad"][keep])
-            meas = ankle_path_m(links, log["hip_rad"][keep], log["knee_rad"][keep])
-            fig, ax = plt.subplots(figsize=(8, 4))
-            ax.plot(ref[:, 0], ref[:, 1], "r--", label="input")
-            ax.plot(meas[:, 0], meas[:, 1], "b-", lw=1, label="measured")
-            ax.set_xlabel("x (forward) [m]")
-            ax.set_ylabel("y (up) [m]")
-            ax.set_aspect("equal")
-            ax.set_title(f"Ankle path, walk at 2 s cycle, {controller}")
-            ax.legend()
-            fig.tight_layout()
-            fig.savefig(out / "ankle.png", dpi=110)
-            plt.close(fig)
-    # One overview: worst joint RMSE per test and controller.
     tests = summary["tests"]
     controllers = summary["controllers"]
     fig, ax = plt.subplots(figsize=(11, 4.5))

@@ -239,15 +239,21 @@ def check_trajectory(
     rate_hz: float,
     controller=None,
     seed: int = 0,
+    nominal_run: bool = True,
 ) -> FeasibilityReport:
-    """Checks 1 and 2; with a controller also 3 and 4 (module doc). ``seed``: the session's."""
+    """Checks 1 and 2; with a controller also 3 and 4 (module doc). ``seed``: the session's.
+
+    ``nominal_run=False`` leaves check 4 to the caller: only for a session that itself runs on the
+    nominal simulator (no effects, this seed, started at the reference's first state), whose run
+    is then check 4 over the whole session, every sample exactly (a safety stop in it is the
+    refusal check 4 would give; see controller.analysis.validation)."""
     report = FeasibilityReport()
     _reference_checks(trajectory, model, duration_s, rate_hz, report)
     if report.problems or controller is None:
         return report
     t = _check_times(trajectory, duration_s, rate_hz)
     _ideal_dry_run(trajectory, controller, t, report)
-    if report.problems:
+    if report.problems or not nominal_run:
         return report
     nominal_dry_run(trajectory, controller, model, duration_s, rate_hz, seed, report)
     return report

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -40,7 +41,7 @@ class OrthosisModel:
         return self.params.joints.damping_nms_per_rad
 
     # The parameter file's [effects] (a diagnosed model): what the controllers compensate.
-    @property
+    @functools.cached_property  # the parameters are frozen; asked every control period
     def has_effects(self) -> bool:
         fx = self.params.effects
         return (any(fx.hysteresis_n) or any(f != 1.0 for f in fx.force_factor) or any(fx.coulomb_nm)

@@ -160,8 +160,11 @@ class Prepared:
     controller_for: Callable[[Trajectory], Controller]
 
 
-def prepare(config: SessionConfig, params: OrthosisParams | None = None) -> Prepared:
-    """Build and check a session; raises SessionError with one line on anything wrong."""
+def prepare(config: SessionConfig, params: OrthosisParams | None = None, nominal_run: bool = True) -> Prepared:
+    """Build and check a session; raises SessionError with one line on anything wrong.
+
+    ``nominal_run=False``: skip the nominal dry run (feasibility check 4), for a caller whose own
+    session is that run (controller.control.feasibility.check_trajectory says when that holds)."""
     try:
         if params is None:
             params = load_params(config.params_file)
@@ -183,7 +186,7 @@ def prepare(config: SessionConfig, params: OrthosisParams | None = None) -> Prep
                                               controller_for=controller_for)
         else:
             report = check_trajectory(trajectory, model, config.duration_s, rate, controller_for(trajectory),
-                                      config.seed)
+                                      config.seed, nominal_run=nominal_run)
     except (TrajectoryError, ValueError) as error:
         raise SessionError(str(error)) from None
     if not report.ok:
