@@ -87,3 +87,76 @@ def test_verdicts_cover_the_papers_statements(summary):
     for key in ("1 Hz", "square", "walk", "0.1 Hz"):
         assert key in statements
     assert all(isinstance(v["agrees"], bool) and v["measured"] for v in summary["verdicts"])
+
+
+def _table(summary):
+    """The markdown table of worst joint RMSE [mrad]: {(test title, controller): cell text}."""
+    md = (summary["_out"] / "validation.md").read_text()
+    lines = md.split("## Worst joint RMSE [mrad] by test and controller")[1].strip().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+    cells = {}
+    for line in lines[2:]:
+        if not line.startswith("|"):
+            break
+        parts = [c.strip() for c in line.strip("|").split("|")]
+        for controller, cell in zip(header, parts[1:]):
+            cells[(parts[0], controller)] = cell
+    return header, cells
+
+
+def _mrad(cell):
+    return float(cell.strip("*").split()[0])
+
+
+def test_the_table_shows_each_sessions_worst_rmse_and_meets_the_thresholds(summary, params):
+    header, cells = _table(summary)
+    assert header == summary["controllers"]
+    titles = {t["key"]: t["title"] for t in summary["tests"]}
+    assert len(cells) == len(titles) * len(header)
+    for r in summary["rows"]:
+        cell = cells[(r["title"], r["controller"])]
+        if r["ended"] == "refused":
+            assert cell == "refused"
+        else:  # the row's own numbers, to the table's 0.1 mrad
+            assert abs(_mrad(cell) - 1000 * worst(r)) <= 0.05 + 1e-9, (r["test"], r["controller"])
+    # The thresholds the tests above use, read from the table itself.
+    assert _mrad(cells[(titles["sine_0.1hz"], "paper")]) <= 20.0  # 0.02 rad, the project's requirement
+    for ctrl in ("paper", "allocation"):
+        for test in ("sine_1hz", "walk_2s"):
+            assert _mrad(cells[(titles[test], f"{ctrl}+lag")]) < 0.5 * _mrad(cells[(titles[test], ctrl)])
+    for test in ("sine_0.1hz", "sine_1hz", "walk_2s", "mismatch_0.5hz"):
+        assert _mrad(cells[(titles[test], "feedback")]) < _mrad(cells[(titles[test], "paper")])
+    stiff = titles["stiff_mismatch_0.5hz"]
+    assert cells[(stiff, "paper")] == cells[(stiff, "paper+lag")] == "refused"
+    assert _mrad(cells[(stiff, "allocation")]) < _mrad(cells[(titles["mismatch_0.5hz"], "allocation")])
+    # Nothing tracks better than the potentiometers' noise allows (the metric is on measured angles).
+    sigma_mrad = 1000 * params.sensors.potentiometer_noise_rad
+    for cell in cells.values():
+        if cell != "refused":
+            assert _mrad(cell) >= 0.5 * sigma_mrad
+    # The 1 Hz verdict: a first-order regulator lag delays the measured sine by about tau.
+    verdicts = {v["statement"]: v for v in summary["verdicts"]}
+    assert any("1 Hz" in s and v["agrees"] for s, v in verdicts.items())
+
+
+def test_a_session_that_stands_for_its_dry_run_is_refused_as_the_dry_run_would(tmp_path, params, monkeypatch):
+    """A nominal validation session is its own feasibility check 4; where it would be stopped,
+    the row says refused with check 4's own message, and no session folder is left."""
+    from controller.analysis import validation
+    from controller.control import feasibility
+    from controller.runtime.session import SessionConfig, SessionError, prepare
+
+    test = validation.Test("tight", "sine 0.5 Hz, tight limits", validation.TrajectorySpec(kind="sine", frequency_hz=0.5),
+                           4.0)
+    assert validation._session_is_the_dry_run(test)
+    # Narrow the safety layer's tolerance so that the nominal run is stopped at the knee's 0 rad limit.
+    tight = params.model_copy(update={"safety": params.safety.model_copy(update={"rom_tolerance_rad": 1e-4})})
+    monkeypatch.setattr(validation, "_params", lambda _file: tight)
+    cfg = SessionConfig(trajectory=test.spec, controller="paper", duration_s=test.duration_s, name="x")
+    with pytest.raises(SessionError) as refused:
+        prepare(cfg, tight)
+    assert "nominal simulator" in str(refused.value)
+    row, completed = validation._run_one(test, "paper", False, str(tmp_path), None, 0)
+    assert row["ended"] == "refused" and row["reason"] == str(refused.value) and not completed
+    assert not (tmp_path / "tight-paper").exists()
+    assert feasibility.DRY_RUN_CAP_S >= test.duration_s
