@@ -40,7 +40,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--batch-min", type=int, default=None,
+                    help="override core.BATCH_MIN_VARIANTS (1: always the batched plant; 10**9: always the scalar one)")
     args = ap.parse_args()
+    if args.batch_min is not None:
+        from controller.analysis.diagnosis import core
+        core.BATCH_MIN_VARIANTS = args.batch_min
     params = default_params()
     with tempfile.TemporaryDirectory() as tmp:
         print(f"diagnosis of a {args.duration:g} s log at 200 Hz (median of {args.runs}):")

@@ -117,22 +117,23 @@ def test_end_to_end_the_extended_model_tracks_better(tmp_path):
 
 
 def test_the_plain_and_the_batched_replay_agree():
+    """The scalar Plant, variant after variant, and the batched plant give the same angles."""
     from controller.analysis.diagnosis import core
     from controller.sim.effects import parse_effects
     from controller.sim.plant import PlantModel
 
     rng = np.random.default_rng(0)
     cmd = np.clip(0.15 + 0.05 * np.cumsum(rng.normal(0, 0.05, (200, 6)), axis=0), 0.0, 0.5)
-    models = [PlantModel.build(PARAMS, parse_effects(e)) for e in ([], ["hysteresis=10", "sensor_offset:hip=0.02"])]
+    variants = ([], ["hysteresis=10", "sensor_offset:hip=0.02"], ["extra_mass:shank=0.5", "coulomb_friction:knee=1"],
+                ["pneumatic_delay=0.013"])
+    models = [PlantModel.build(PARAMS, parse_effects(e)) for e in variants]
     state = (1.6, 0.4, 0.1, -0.2)
-    plain = core.replay_models(models, cmd, 0.005, state, cmd[0])
-    saved = core.BATCH_MIN_VARIANTS
-    try:
-        core.BATCH_MIN_VARIANTS = 1
-        batched = core.replay_models(models, cmd, 0.005, state, cmd[0])
-    finally:
-        core.BATCH_MIN_VARIANTS = saved
+    plain = core.replay_models(models, cmd, 0.005, state, cmd[0], batched=False)
+    batched = core.replay_models(models, cmd, 0.005, state, cmd[0], batched=True)
+    assert np.all(np.isfinite(plain))
+    assert np.max(np.abs(plain[1:] - plain[0])) > 1e-3  # the variants differ, so agreeing means something
     assert np.max(np.abs(plain - batched)) < 1e-9
+    assert core.replay_models(models, cmd, 0.005, state, cmd[0]).shape == plain.shape
 
 
 def test_an_ambiguity_is_named_with_the_experiment_that_separates_it(tmp_path):

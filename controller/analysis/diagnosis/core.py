@@ -32,7 +32,7 @@ from controller.model.geometry import MuscleGeometry
 from controller.model.pam import PamModel
 from controller.model.params import OrthosisParams
 from controller.sim.effects import Effect, ESTIMATE_KEYS, make_effect
-from controller.sim.plant import BatchPlant, PlantModel
+from controller.sim.plant import BatchPlant, Plant, PlantModel
 
 from controller.analysis.diagnosis import regression as rg
 from controller.analysis.diagnosis.residuals import characterize, noise_rad, systematic_rad
@@ -535,22 +535,24 @@ def _replay(params, sets, data: LogData, period: float, motion: rg.Motion, start
     return out
 
 
-# Below this many variants in a group the plain-Python plant, one variant after the other, is
-# faster than the numpy batch (whose cost per plant step is almost all interpreter overhead on
-# small arrays: ~20 s for a 20 s log whatever B, against ~0.4 s per variant). A faster batch
-# kernel lowers this number; the results are the same (tests/test_diagnosis.py holds them equal).
-BATCH_MIN_VARIANTS = 32
+# From this many variants in a group on, the batched plant replays them (all of them together).
+# With the compiled kernel (controller/sim/kernel.py) the batch costs about what one scalar Plant
+# costs for one variant and half of it per variant from two on (benchmarks/bench_diagnosis.py);
+# the plain-Python fallback runs the same kernel either way. The scalar path stays as the
+# cross-check: tests/test_diagnosis.py holds the two equal to 1e-9.
+BATCH_MIN_VARIANTS = 1
 
 
-def replay_models(models, commands: np.ndarray, period: float, state, p0) -> np.ndarray:
+def replay_models(models, commands: np.ndarray, period: float, state, p0, batched: bool | None = None) -> np.ndarray:
     """Sensor angles without noise (true + offset), (B, N, 2), of each model under ``commands``
-    (N, 6), all from one state (hip_rad, knee_rad, hip_rad_s, knee_rad_s) and regulator outputs."""
+    (N, 6), all from one state (hip_rad, knee_rad, hip_rad_s, knee_rad_s) and regulator outputs.
+    ``batched`` chooses the path (default: by :data:`BATCH_MIN_VARIANTS`)."""
     n = len(commands)
-    if len(models) >= BATCH_MIN_VARIANTS:
+    if batched is None:
+        batched = len(models) >= BATCH_MIN_VARIANTS
+    if batched:
         res = BatchPlant(PlantModel.stack(models), period).replay(commands, *state, pressure_mpa=p0)
         return np.stack([res.hip_sensor_rad, res.knee_sensor_rad], axis=-1)
-    from controller.sim.plant import Plant
-
     out = np.empty((len(models), n, 2))
     rows = commands.tolist()
     for b, model in enumerate(models):
