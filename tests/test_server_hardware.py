@@ -4,8 +4,6 @@ meta.json carries the link's state."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 pytest.importorskip("fastapi")
@@ -16,17 +14,9 @@ from controller.devices.device_params import load_device_params  # noqa: E402
 from controller.devices.emulator import Emulator  # noqa: E402
 from controller.model.params import default_params  # noqa: E402
 from controller.runtime.logs import read_log  # noqa: E402
+from serverproc import wait_status  # noqa: E402
 
 TOKEN = "hardware-test-token"
-
-
-def _wait(client, sid, statuses, timeout_s=30.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body = client.get(f"/api/sessions/{sid}").json()
-        if body["status"] in statuses or time.monotonic() > deadline:
-            return body
-        time.sleep(0.05)
 
 
 def test_a_server_session_runs_on_the_emulator_through_the_adapter(tmp_path):
@@ -44,7 +34,7 @@ def test_a_server_session_runs_on_the_emulator_through_the_adapter(tmp_path):
                                                    "lag_compensation": True, "trajectory": {"frequency_hz": 0.2}})
             assert r.status_code == 201, r.text
             sid = r.json()["id"]
-            done = _wait(client, sid, ("completed", "stopped", "aborted", "interrupted"))
+            done = wait_status(client, sid, ("completed", "stopped", "aborted", "interrupted"), timeout_s=30.0)
             assert done["status"] == "completed", done
             meta = client.get(f"/api/sessions/{sid}/meta.json").json()
             assert meta["device"]["kind"] == "hardware"
