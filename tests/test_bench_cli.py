@@ -9,22 +9,13 @@ import tomllib
 import numpy as np
 import pytest
 
-from app.cli import main
 from controller.analysis.bench.surface import PAPER_DEGREES
 from controller.model.pam import PamModel
 from controller.runtime.files import load_params
 from controller.sim.effects import parse_effect
+from tests.cli_helpers import run
 
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def run(capsys, *argv):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exit_:
-        code = exit_.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_static_then_dynamic_workflow(capsys, tmp_path):

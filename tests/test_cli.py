@@ -9,17 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from app.cli import main
 from controller.runtime.logs import LOG_COLUMNS, read_log
-
-
-def run(capsys, *argv):
-    try:
-        code = main(list(argv))
-    except SystemExit as exit_:  # argparse's own errors exit; main's return the status
-        code = exit_.code
-    out, err = capsys.readouterr()
-    return code, out, err
+from tests.cli_helpers import run
 
 
 def test_model_quick_look_prints_torques_and_muscles(capsys):

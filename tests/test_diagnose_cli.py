@@ -9,19 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from app.cli import main
 from controller.model.params import ParameterError, default_params, params_from_dict
 from controller.runtime.session import SessionConfig, run_session
 from tests.diagnosis_cases import TRAJECTORIES
-
-
-def run(capsys, *argv):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exit_:
-        code = exit_.code
-    out, err = capsys.readouterr()
-    return code, out, err
+from tests.cli_helpers import run
 
 
 @pytest.fixture(scope="module")
