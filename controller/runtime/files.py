@@ -7,7 +7,7 @@ TrajectoryError), never a traceback.
 from __future__ import annotations
 
 import csv
-import io
+from contextlib import contextmanager
 from pathlib import Path
 
 from controller.control.recorded import Recording, RecordedTrajectory, parse_recording
@@ -38,19 +38,30 @@ def read_recording(path: str | Path) -> Recording:
     time that does not strictly increase (row named) and fewer than 3 samples.
     """
     path = Path(path)
-    name = path.name
+    with open_csv(path, "recording", TrajectoryError, missing="recording file") as reader:
+        return parse_recording(reader, path.name)
+
+
+@contextmanager
+def open_csv(path: str | Path, what: str, error: type[Exception], missing: str | None = None):
+    """A csv.reader over a user's file (a byte-order mark at its start is skipped: spreadsheet
+    exports often have one). Every failure of the file, also while its rows are read in the
+    ``with`` block, is ``error`` with one line naming it as ``what`` ("recording", "bench file";
+    ``missing`` for a file that is not there): missing, a folder, not UTF-8, not CSV, unreadable."""
+    path = Path(path)
     try:
-        # utf-8-sig: spreadsheet exports often start with a byte-order mark.
         with path.open("r", newline="", encoding="utf-8-sig") as handle:
-            return parse_recording(csv.reader(handle), name)
+            yield csv.reader(handle)
     except FileNotFoundError:
-        raise TrajectoryError(f"recording file not found: {path}") from None
+        raise error(f"{missing or what} not found: {path}") from None
+    except IsADirectoryError:
+        raise error(f"cannot read {what} {path}: it is a folder, not a CSV file") from None
     except UnicodeDecodeError as exc:
-        raise TrajectoryError(f"recording {name} is not a UTF-8 text CSV file ({exc.reason})") from None
+        raise error(f"{what} {path.name} is not a UTF-8 text CSV file ({exc.reason})") from None
     except csv.Error as exc:
-        raise TrajectoryError(f"recording {name} is not a valid CSV file: {exc}") from None
+        raise error(f"{what} {path.name} is not a valid CSV file: {exc}") from None
     except OSError as exc:
-        raise TrajectoryError(f"cannot read recording {path}: {exc.strerror or exc}") from None
+        raise error(f"cannot read {what} {path}: {exc.strerror or exc}") from None
 
 
 def recorded_trajectory_from_file(path: str | Path, period_s: float | None = None,

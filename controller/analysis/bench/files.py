@@ -56,19 +56,10 @@ class BenchData:
 
 
 def _read_rows(path: Path) -> tuple[list[str], list[list[str]]]:
-    try:
-        with path.open("r", newline="", encoding="utf-8-sig") as handle:
-            rows = [row for row in csv.reader(handle)]
-    except FileNotFoundError:
-        raise BenchFileError(f"bench file not found: {path}") from None
-    except IsADirectoryError:
-        raise BenchFileError(f"bench file {path} is a folder, not a CSV file") from None
-    except UnicodeDecodeError as exc:
-        raise BenchFileError(f"bench file {path.name} is not a UTF-8 text CSV file ({exc.reason})") from None
-    except csv.Error as exc:
-        raise BenchFileError(f"bench file {path.name} is not a valid CSV file: {exc}") from None
-    except OSError as exc:
-        raise BenchFileError(f"cannot read bench file {path}: {exc.strerror or exc}") from None
+    from controller.runtime.files import open_csv
+
+    with open_csv(path, "bench file", BenchFileError) as reader:
+        rows = list(reader)
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
         raise BenchFileError(f"bench file {path.name} is empty")
