@@ -52,8 +52,9 @@ def alive(pid: int) -> bool:
 
 
 class ServerProcess:
-    def __init__(self, sessions_dir: Path, port: int | None = None) -> None:
+    def __init__(self, sessions_dir: Path, port: int | None = None, extra_args: tuple[str, ...] = ()) -> None:
         self.sessions_dir = Path(sessions_dir)
+        self.extra_args = tuple(extra_args)
         self.port = port or free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.headers = {"Authorization": f"Bearer {TOKEN}"}
@@ -65,7 +66,7 @@ class ServerProcess:
         cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
         env = dict(os.environ, AIRGAIT_TOKEN=TOKEN)
         self.proc = subprocess.Popen([*cmd, "serve", "--port", str(self.port), "--sessions-dir",
-                                      str(self.sessions_dir)], env=env, stdout=subprocess.PIPE,
+                                      str(self.sessions_dir), *self.extra_args], env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

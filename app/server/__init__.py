@@ -22,7 +22,8 @@ from typing import Annotated, Literal
 
 from fastapi import Body, FastAPI, Path as PathParam, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
+from fastapi.staticfiles import StaticFiles
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from pydantic import BaseModel
 
 from controller import __version__
@@ -62,12 +63,14 @@ def _error_response(error: ApiError) -> JSONResponse:
     return JSONResponse({"detail": error.message}, status_code=error.status)
 
 
-def _page(authorized: bool) -> str:
-    state = "signed in" if authorized else "open the link the server printed (with ?token=...) to sign in"
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>AIRGAIT</title></head><body>"
-            f"<h1>AIRGAIT control studio</h1><p>Session server {__version__}: {state}.</p>"
-            f"<p>API: <a href='/docs'>/docs</a>, schema <a href='/openapi.json'>/openapi.json</a>; "
-            f"the therapist's page comes next.</p></body></html>")
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+
+
+def _sign_in_page() -> str:
+    """What a browser without the token sees: no data, no 3D view, only how to sign in."""
+    return ("<!doctype html><html lang='en'><head><meta charset='utf-8'><title>AIRGAIT: sign in</title></head>"
+            "<body><h1>AIRGAIT control studio</h1><p id='sign-in'>Not signed in. Open the link that "
+            "<code>airgait serve</code> printed (it ends in <code>?token=...</code>).</p></body></html>")
 
 
 def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, params_file: str | None = None,
@@ -125,14 +128,16 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
     async def index(request: Request, token_param: Annotated[str | None, Query(alias="token")] = None):
         if token_param is not None:
             if not hmac.compare_digest(token_param.encode(), token.encode()):
-                return HTMLResponse(_page(False), status_code=401)
+                return HTMLResponse(_sign_in_page(), status_code=401)
             response = RedirectResponse("/", status_code=303)  # drops the token from the address bar
             response.set_cookie(COOKIE_NAME, cookie_value(token), httponly=True, samesite="strict",
                                 secure=secure_cookie, path="/")
             return response
         authorized = hmac.compare_digest((request.cookies.get(COOKIE_NAME) or "").encode(),
                                          cookie_value(token).encode())
-        return HTMLResponse(_page(authorized))
+        if not authorized:
+            return HTMLResponse(_sign_in_page(), status_code=401)
+        return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-store"})
 
     # --------------------------------------------------------------------------- system
     @app.get("/api/health", response_model=HealthOut, responses={400: GUARDED[400], 403: GUARDED[403]},
@@ -395,6 +400,8 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         return schema
 
     app.openapi = custom_openapi
+    # The page's code (no data in it: every datum comes from /api, behind the token).
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.add_middleware(Guard, token=token, hosts=frozenset(hosts), port=port)
     return app
 

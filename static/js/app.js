@@ -1,0 +1,70 @@
+// The dashboard shell: a hash router over the views in ./views/, the stop bar, the alarm.
+// Each view module exports `async mount(el, ctx, params)`, which may return an unmount function.
+import { api } from "./api.js";
+
+const ROUTES = [
+  [/^#\/patients$/, "./views/patients.js"],
+  [/^#\/setup$/, "./views/setup.js"],
+  [/^#\/live$/, "./views/live.js"],
+  [/^#\/history$/, "./views/history.js"],
+  [/^#\/sessions\/([A-Za-z0-9._-]+)$/, "./views/session.js"],
+  [/^#\/patients\/([A-Za-z0-9._-]+)\/progress$/, "./views/progress.js"],
+];
+
+export const ctx = {
+  api,
+  orthosis: null,                    // GET /api/orthosis
+  patientId: sessionStorage.getItem("airgait.patient") || null,
+  setPatient(id) {
+    ctx.patientId = id;
+    if (id) sessionStorage.setItem("airgait.patient", id); else sessionStorage.removeItem("airgait.patient");
+    document.getElementById("patient-badge").textContent = id ? `Patient: ${id}` : "No patient chosen";
+  },
+  alarm(message) {
+    const el = document.getElementById("alarm");
+    if (!message) { el.hidden = true; el.textContent = ""; return; }
+    el.hidden = false;
+    el.textContent = message;
+  },
+  navigate(hash) { if (location.hash === hash) route(); else location.hash = hash; },
+};
+window.airgait = ctx; // for the browser tests and the curious engineer
+
+let unmount = null;
+
+async function route() {
+  const hash = location.hash || "#/patients";
+  const view = document.getElementById("view");
+  if (typeof unmount === "function") { try { unmount(); } catch (_) { /* ignore */ } }
+  unmount = null;
+  view.replaceChildren();
+  for (const a of document.querySelectorAll("#nav a")) {
+    a.toggleAttribute("aria-current", hash.startsWith(a.getAttribute("href")));
+  }
+  for (const [pattern, module] of ROUTES) {
+    const match = hash.match(pattern);
+    if (!match) continue;
+    try {
+      const mod = await import(module);
+      unmount = await mod.mount(view, ctx, match.slice(1));
+    } catch (error) {
+      view.textContent = `This view could not be shown: ${error.message}`;
+    }
+    return;
+  }
+  view.textContent = "No such page.";
+}
+
+async function start() {
+  ctx.setPatient(ctx.patientId);
+  try {
+    ctx.orthosis = await api.get("/api/orthosis");
+  } catch (error) {
+    ctx.alarm(`Not signed in or server unreachable: ${error.message}`);
+    return;
+  }
+  window.addEventListener("hashchange", route);
+  await route();
+}
+
+start();
