@@ -43,8 +43,8 @@ LIMIT_MPA = min(default_params().pneumatics.pressure_max_mpa, DP.regulators.pres
 
 def _config(name: str, duration_s: float = 3.0, frequency_hz: float = 0.2, **kw) -> SessionConfig:
     # feedback + lag compensation: it approaches from the hanging leg (knee at its range-of-motion
-    # limit, 0 rad) with the least undershoot (8 mrad on the simulator; allocation 27 mrad, the
-    # paper's controller 30 mrad: aborted by the safety layer's 30 mrad tolerance).
+    # limit, 0 rad) with the least undershoot. (Every controller starts cleanly from the rig's
+    # vented regulators since the pre-load: tests/test_preload.py.)
     return SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=frequency_hz), controller="feedback",
                          lag_compensation=True, duration_s=duration_s, device=kw.pop("device", "hardware"),
                          name=name, realtime_priority=10, **kw)  # granted where the system allows it

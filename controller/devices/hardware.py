@@ -58,6 +58,7 @@ def _quantile(values: list[float], q: float) -> float:
 class HardwareDevice(Device):
     kind = "hardware"
     realtime = True
+    starts_vented = True  # the I/O module is vented until reset (docs/protocol.md)
     clock = "monotonic"
 
     def __init__(self, params: OrthosisParams, control_period_s: float,

@@ -49,6 +49,7 @@ class SimulatedDevice(Device):
         if len(self.initial_state) != 4:
             raise ValueError(f"initial_state holds hip, knee angles and velocities (4 values), got {self.initial_state}")
         self.initial_pressure_mpa = tuple(initial_pressure_mpa) if initial_pressure_mpa is not None else None
+        self.starts_vented = self.initial_pressure_mpa is None or max(self.initial_pressure_mpa) <= 0.0
         self._open = False
 
     def open(self) -> None:

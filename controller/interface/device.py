@@ -17,6 +17,9 @@ What a device declares:
 * ``realtime``: True when the device lives in wall-clock time (a rig, or the simulator standing
   in for one). The loop then paces itself to the wall clock; for a batch device (the simulator
   run as fast as possible) it does not wait. The pacing follows from the device, never a flag.
+* ``starts_vented``: True when the regulators are vented when a session begins (a rig: the I/O
+  module vents on its watchdog and stays vented until reset; a simulator built without initial
+  pressures). The session then ramps the muscles' pressures up (the pre-load) before anything moves.
 * ``clock``: the clock its measurements are stamped on. ``"session"``: seconds of the session,
   the loop's own time (the simulator: its plant time, driven by ``advance_to``);
   ``"monotonic"``: seconds of the host's ``time.monotonic()`` (a rig, or a device thread).
@@ -133,6 +136,7 @@ def check_measurement(meas: Measurement, max_age_s: float | None,
 class Device(ABC):
     kind: str = "device"
     realtime: bool = False
+    starts_vented: bool = False
     clock: str = "session"
 
     def __enter__(self) -> "Device":

@@ -302,6 +302,48 @@ class LoopResult:
     gc: dict = field(default_factory=dict)
 
 
+class Preload:
+    """The pre-load: from vented regulators, the muscles' forces rise along a minimum-jerk ramp.
+
+    From vented regulators a step to the co-contraction pressures fills the six muscles at
+    different rates, and the unequal torques swing the leg (measured on the emulated rig with
+    the paper controller: the knee 32 mrad past its 0 rad limit within 0.25 s, an abort).
+    Scaling the pressures instead does not balance either: a muscle's force is not proportional
+    to its pressure (the polynomial's offset), and the same ramp swung the knee 0.2 rad. So the
+    ramp acts on forces: each muscle gets the pressure for g(x) times the force the controller's
+    command gives at the measured posture, g = 10x^3 - 15x^4 + 6x^5, so that every torque is g
+    times the commanded one as the pressures rise (a ramp of about 1 s against the regulators'
+    50 ms: they keep up)."""
+
+    def __init__(self, duration_s: float, pam, geometry) -> None:
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise ValueError(f"a pre-load lasts a positive time, got {duration_s}")
+        self.duration_s = float(duration_s)
+        self.pam = pam
+        self.geometry = geometry
+
+    @classmethod
+    def from_params(cls, duration_s: float, params) -> "Preload":
+        from controller.model.geometry import MuscleGeometry
+        from controller.model.pam import PamModel
+
+        return cls(duration_s, PamModel.from_params(params), MuscleGeometry.from_params(params))
+
+    @staticmethod
+    def ramp(x: float) -> float:
+        x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+        return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+    def scaled(self, t_s: float, hip_rad: float, knee_rad: float, pressure_mpa) -> tuple[float, ...]:
+        g = self.ramp(t_s / self.duration_s)
+        if g >= 1.0:
+            return tuple(pressure_mpa)
+        contraction = self.geometry.at(hip_rad, knee_rad).contraction
+        pam = self.pam
+        return tuple(pam.pressure_for_force(g * pam.force_n(p, y), y)[0] if p > 0.0 else 0.0
+                     for p, y in zip(pressure_mpa, contraction))
+
+
 def log_row(s: LoopSample) -> tuple:
     """One log.csv row (controller.runtime.logs.LOG_COLUMNS, then the phase) for a loop sample."""
     meas_p = s.meas.pressure_mpa if s.meas.pressure_mpa is not None else (math.nan,) * 6
@@ -329,10 +371,14 @@ class ControlLoop:
         retreat_s: float = MAX_RETREAT_S,
         supervision: Supervision | None = None,
         rom_rad=None,
+        preload: "Preload | None" = None,
     ) -> None:
         """``trajectory``: a :class:`SessionReference` (phases) or a plain trajectory (run only).
         ``duration_s``: of the run phase. ``retreat``: retreat to rest after the run's end
-        (a soft stop always retreats). ``rom_rad``: the range of motion the retreat keeps to."""
+        (a soft stop always retreats). ``rom_rad``: the range of motion the retreat keeps to.
+        ``preload``: from vented regulators, the forces of the controller's commands ramp up
+        over the session's first ``preload.duration_s`` (:class:`Preload`; the reference should
+        hold still meanwhile: an approach with that hold); None: no ramp."""
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         if not (math.isfinite(duration_s) and duration_s > 0):
@@ -354,6 +400,7 @@ class ControlLoop:
         self.retreat_s = float(retreat_s)
         self.supervision = supervision if supervision is not None else Supervision()
         self.rom_rad = rom_rad
+        self.preload = preload
 
     def run(self) -> LoopResult:
         """Run the phases to the end (or a stop); the device is vented however it ends."""
@@ -390,6 +437,8 @@ class ControlLoop:
         phase_start: float | None = None  # time of the current phase's first sample
         phase_from = 0  # its sample number (1-based)
         t_sample = 0.0  # time of the last sample produced
+        preload = self.preload
+        preload_s = preload.duration_s if preload is not None else 0.0
         try:
             ctrl.reset()
             pacer.start()
@@ -424,7 +473,10 @@ class ControlLoop:
                 meas = supervisor.measurement(t, device.read())
                 ref = reference.sample(t)
                 out = ctrl.step(ref, meas)
-                verdict = safety.filter(t, (meas.hip_rad, meas.knee_rad), out.pressure_mpa)
+                wanted = out.pressure_mpa
+                if t < preload_s:
+                    wanted = preload.scaled(t, meas.hip_rad, meas.knee_rad, wanted)
+                verdict = safety.filter(t, (meas.hip_rad, meas.knee_rad), wanted)
                 device.command(verdict.pressure_mpa)
                 sample = LoopSample(t, ref, meas, out, verdict.pressure_mpa, out.saturation_mask, phase,
                                     lateness or 0.0)

@@ -30,6 +30,7 @@ PHASES: tuple[str, ...] = ("approach", "run", "retreat")
 DEFAULT_APPROACH_MIN_S = 1.0
 DEFAULT_APPROACH_SPEED_RAD_S = 0.5
 MAX_RETREAT_S = 2.0
+DEFAULT_PRELOAD_S = 1.0  # from vented regulators: the pressure ramp before the approach moves (loop.Preload)
 
 
 class Quintic(NamedTuple):
@@ -109,6 +110,10 @@ class JointPath(NamedTuple):
     def peak_speed_rad_s(self) -> float:
         return max(q.extremes()[2] for q in (self.hip, self.knee))
 
+    def held(self, hold_s: float) -> "JointPath":
+        """The same path after ``hold_s`` more at rest at its start (the pre-load)."""
+        return self._replace(hold_s=self.hold_s + hold_s)
+
 
 class StagedPath(NamedTuple):
     """A rest-to-rest move to a staging posture, then a run-up from rest there to the end state."""
@@ -129,6 +134,9 @@ class StagedPath(NamedTuple):
 
     def peak_speed_rad_s(self) -> float:
         return max(self.stage.peak_speed_rad_s(), self.run_up.peak_speed_rad_s())
+
+    def held(self, hold_s: float) -> "StagedPath":
+        return self._replace(stage=self.stage.held(hold_s))
 
 
 def _whole_periods(duration_s: float, period_s: float) -> float:

@@ -30,10 +30,12 @@ from controller.interface.device import Device, DeviceError, DeviceFault, Measur
 from controller.sim.effects import Effect, EffectError, parse_effects
 from controller.control.feasibility import FeasibilityReport, check_trajectory, scale_to_fit
 from controller.runtime.logs import LogError, LogWriter, write_meta
-from controller.runtime.loop import ControlLoop, LoopResult, LoopSample, StopSignal, Supervision, realtime_scheduling
+from controller.runtime.loop import (ControlLoop, LoopResult, LoopSample, Preload, StopSignal, Supervision,
+                                    realtime_scheduling)
 from controller.runtime.meta import SessionMeta
 from controller.runtime.phases import (
-    DEFAULT_APPROACH_MIN_S, DEFAULT_APPROACH_SPEED_RAD_S, MAX_RETREAT_S, SessionReference, plan_approach,
+    DEFAULT_APPROACH_MIN_S, DEFAULT_APPROACH_SPEED_RAD_S, DEFAULT_PRELOAD_S, MAX_RETREAT_S, SessionReference,
+    plan_approach,
 )
 from controller.control.metrics import DEFAULT_SETTLE_S, StreamingMetrics, StreamingTimeToReach, TrackingMetrics
 from controller.model.orthosis import OrthosisModel
@@ -117,6 +119,9 @@ class SessionConfig(BaseModel):
     approach_tolerance_rad: float = Field(default=0.05, gt=0.0, le=0.5)
     approach_min_s: float = Field(default=DEFAULT_APPROACH_MIN_S, ge=1.0, le=60.0)
     approach_speed_rad_s: float = Field(default=DEFAULT_APPROACH_SPEED_RAD_S, gt=0.0, le=3.0)
+    preload_s: float = Field(default=DEFAULT_PRELOAD_S, ge=0.0, le=10.0,
+                             description="from vented regulators (a rig): ramp the pressures up over this long, "
+                             "the leg held at rest, before the approach moves it; 0: no ramp")
     retreat: bool = Field(default=False, description="retreat to rest after the run (a soft stop always does)")
     retreat_s: float = Field(default=MAX_RETREAT_S, gt=0.0, le=MAX_RETREAT_S)
     tracking_error_limit_rad: float | None = Field(default=0.5, gt=0.0, le=3.2,
@@ -228,10 +233,11 @@ def reference_start(prep: Prepared) -> tuple[tuple[float, float, float, float], 
 
 def rest_start(prep: Prepared) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
     """The simulator hanging at rest, its regulators settled at the controller's command for
-    holding that posture (the co-contraction). From vented regulators instead, the inflation
-    transient pulls the knee up to 0.033 rad below its 0 rad limit (measured with the paper
-    controller), beyond the safety layer's 0.03 rad tolerance; a rig will need a force ramp at
-    start-up (the hardware issue). Returns (initial_state, initial_pressure_mpa)."""
+    holding that posture (the co-contraction). From vented regulators instead (a rig), the
+    session first ramps the forces up (the pre-load, :class:`~controller.runtime.loop.Preload`):
+    without it the inflation transient pulls the knee 0.033 rad below its 0 rad limit (the paper
+    controller), beyond the safety layer's 0.03 rad tolerance. Returns (initial_state,
+    initial_pressure_mpa)."""
     from controller.control.trajectories import RefSample
 
     hip, knee = HANGING_POSTURE_RAD
@@ -353,15 +359,21 @@ def run_session(
     device.open()
     approach = None
     early: LoopResult | None = None
-    if config.approach is not False and not at_reference:
+    # From vented regulators (a rig) the pressures ramp up first, the leg held where it is: an
+    # approach is then always planned, its hold being the pre-load (ControlLoop preload_s).
+    preload_s = config.preload_s if getattr(device, "starts_vented", False) else 0.0
+    if preload_s > 0.0 or (config.approach is not False and not at_reference):
         try:
             m0 = device.read()
             r0 = traj.sample(0.0)
             far = max(abs(m0.hip_rad - r0.hip_rad), abs(m0.knee_rad - r0.knee_rad)) > config.approach_tolerance_rad
-            if config.approach or far:
+            if config.approach or far or preload_s > 0.0:
                 approach = plan_approach((m0.hip_rad, m0.knee_rad), r0, period, config.approach_min_s,
                                          config.approach_speed_rad_s, prep.params.joints.rom_rad,
                                          prep.params.safety.rom_tolerance_rad)
+                if preload_s > 0.0:
+                    preload_s = round(preload_s * rate) / rate  # whole periods
+                    approach = approach.held(preload_s)
         except DeviceFault as error:
             early = LoopResult("aborted", error.reason, 0, 0.0, fault=error.kind)
         except TrajectoryError as error:
@@ -391,7 +403,8 @@ def run_session(
         },
         request=config.model_dump(mode="json"),
         feasibility={"worst_capacity_margin": prep.feasibility.worst_capacity_margin},
-        plan={"approach_s": reference.approach_s, "retreat": config.retreat, "retreat_s": config.retreat_s},
+        plan={"approach_s": reference.approach_s, "preload_s": preload_s, "retreat": config.retreat,
+              "retreat_s": config.retreat_s},
     )
     write_meta(folder / "meta.json", meta.to_json_dict())
     log = LogWriter(folder / "log.csv", threaded=bool(getattr(device, "realtime", False)), phase=True)
@@ -407,7 +420,8 @@ def run_session(
                               tracking_error_s=config.tracking_error_limit_s, stuck_s=config.stuck_sensor_s)
     loop = ControlLoop(device, controller, reference, SafetyLayer(prep.params), rate, config.duration_s,
                        log=log, observer=observe, stop=stop, soft_stop=soft_stop, retreat=config.retreat,
-                       retreat_s=config.retreat_s, supervision=supervision, rom_rad=prep.params.joints.rom_rad)
+                       retreat_s=config.retreat_s, supervision=supervision, rom_rad=prep.params.joints.rom_rad,
+                       preload=Preload.from_params(preload_s, prep.params) if preload_s > 0.0 else None)
     realtime = bool(getattr(device, "realtime", False))
     scheduling, restore = realtime_scheduling(config.realtime_priority if realtime else None)
     try:
