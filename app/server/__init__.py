@@ -97,6 +97,9 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         try:
             yield
         finally:
+            runner = getattr(app.state, "diagnosis", None)
+            if runner is not None:
+                runner.close()
             await asyncio.to_thread(mgr.close)
             store.close()
 
@@ -400,6 +403,9 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         return schema
 
     app.openapi = custom_openapi
+    from .diagnosis import router as diagnosis_router
+
+    app.include_router(diagnosis_router({"guarded": GUARDED, "not_found": NOT_FOUND, "err": _err}))
     # The page's code (no data in it: every datum comes from /api, behind the token).
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.add_middleware(Guard, token=token, hosts=frozenset(hosts), port=port)
