@@ -29,9 +29,9 @@ from pydantic import BaseModel
 from controller import __version__
 
 from .manager import ApiError, SessionManager, _field_loc
-from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, HealthOut, LiveMessage, OrthosisOut, PatientCreate,
-                     PatientOut, PatientPatch, PatientSettings, PreviewOut, RecordingOut, SessionList, SessionOut,
-                     SessionRequest, StopOut)
+from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, AnklePathsOut, HealthOut, LiveMessage, OrthosisOut,
+                     PatientCreate, PatientOut, PatientPatch, PatientSettings, PreviewOut, ProgressOut, RecordingOut,
+                     SessionList, SessionOut, SessionRequest, SessionSummary, StopOut)
 from .security import COOKIE_NAME, LOOPBACK_NAMES, Guard, cookie_value
 from .store import ID_PATTERN, Store, StoreError, json_safe, now_iso
 
@@ -275,6 +275,51 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         except (OSError, ValueError):
             raise ApiError(404, f"session '{session_id}' has no readable meta.json", None, "not_found") from None
         return JSONResponse(json_safe(data))
+
+    # ------------------------------------------- summaries, ankle paths, progress (the history)
+    def _current_id() -> str | None:
+        cur = manager().current
+        return cur["id"] if cur else None
+
+    @app.get("/api/sessions/{session_id}/summary", response_model=SessionSummary, responses={**GUARDED, **NOT_FOUND},
+             tags=["history"], summary="Settings, tracking errors and range of motion reached of one session")
+    def session_summary(session_id: SessionId):
+        from .progress import summarize
+
+        mgr = manager()
+        row = mgr.store.get_session(session_id)
+        if row is None:
+            raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+        return summarize(mgr.store, row, mgr.params.links, _current_id())
+
+    @app.get("/api/sessions/{session_id}/ankle", response_model=AnklePathsOut, responses={**GUARDED, **NOT_FOUND},
+             tags=["history"], summary="Measured and reference ankle paths of a session's log")
+    def session_ankle(session_id: SessionId,
+                      max_points: Annotated[int, Query(ge=2, le=20000, description="rows returned at most")] = 2000,
+                      phase: Annotated[Literal["run", "all"], Query(description="the run phase, or every row")] = "run"):
+        from .progress import LogUnreadable, ankle_paths
+
+        mgr = manager()
+        if mgr.store.get_session(session_id) is None:
+            raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+        try:
+            return ankle_paths(mgr.store.session_dir(session_id), mgr.params.links, max_points, phase)
+        except LogUnreadable as error:
+            raise ApiError(404, f"session '{session_id}': {error}", None, "not_found") from None
+
+    @app.get("/api/patients/{patient_id}/progress", response_model=ProgressOut, responses={**GUARDED, **NOT_FOUND},
+             tags=["history"], summary="A patient's finished sessions over time: tracking error, range of motion "
+                                       "reached, assistance settings")
+    def patient_progress(patient_id: PatientId):
+        from .progress import FINISHED, summarize
+
+        mgr = manager()
+        if mgr.store.get_patient(patient_id) is None:
+            raise ApiError(404, f"no patient '{patient_id}'", None, "not_found")
+        current = _current_id()
+        rows = [r for r in mgr.store.patient_sessions(patient_id, FINISHED) if r["id"] != current]
+        return {"patient_id": patient_id, "sessions": [summarize(mgr.store, r, mgr.params.links, current)
+                                                       for r in rows]}
 
     # ------------------------------------------------------------------------ recordings
     @app.post("/api/recordings", response_model=RecordingOut, status_code=201, tags=["recordings"],

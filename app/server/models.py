@@ -202,3 +202,84 @@ class LiveMessage(BaseModel):
     pressure_mpa: list[float] = Field(description="the six commanded pressures, in muscle order")
     lateness_s: float = Field(description="this period's lateness (observed)")
     periods: int
+
+
+class JointPair(BaseModel):
+    """A number per joint (null when it cannot be had, e.g. a delay of a joint that did not move)."""
+
+    hip: float | None
+    knee: float | None
+
+
+class JointRange(BaseModel):
+    """[least, greatest] angle per joint [rad], the orthosis convention (docs/conventions.md)."""
+
+    hip: Pair
+    knee: Pair
+
+
+class SessionSummary(BaseModel):
+    """One session's settings, tracking errors and range of motion reached (GET
+    /api/sessions/{id}/summary; one row of GET /api/patients/{id}/progress)."""
+
+    id: str
+    status: Status
+    reason: str | None = None
+    patient_id: str | None = None
+    started: str | None = Field(default=None, description="ISO 8601 UTC (meta.json start_time)")
+    ended: str | None = Field(default=None, description="ISO 8601 UTC (meta.json end_time)")
+    trajectory_kind: str | None = None
+    frequency_hz: float | None = Field(default=None, description="sine and square")
+    period_s: float | None = Field(default=None, description="the trajectory's cycle period")
+    hip_mean_rad: float | None = None
+    hip_amplitude_rad: float | None = None
+    knee_mean_rad: float | None = None
+    knee_amplitude_rad: float | None = None
+    controller: str | None = None
+    base_force_n: float | None = Field(default=None, description="the controller's base (co-contraction) force")
+    lag_compensation: bool | None = None
+    planned_duration_s: float | None = Field(default=None, description="the run phase asked for")
+    session_time_s: float | None = Field(default=None, description="the log's time span, approach and retreat included")
+    run_s: float | None = Field(default=None, description="the run phase's time span in the log")
+    periods: int | None = Field(default=None, description="control periods (log rows)")
+    cycles: float | None = Field(default=None, description="trajectory cycles of the run phase: run_s / period_s")
+    rate_hz: float | None = None
+    rmse_rad: JointPair | None = Field(default=None, description="tracking RMS error of the run phase after settling")
+    max_error_rad: JointPair | None = None
+    delay_s: JointPair | None = None
+    ankle_rmse_m: float | None = None
+    ankle_path_deviation_m: float | None = None
+    saturation_fraction: float | None = None
+    metrics_source: Literal["meta", "log"] | None = Field(
+        default=None, description="meta: meta.json metrics; log: computed from log.csv (meta.json had none)")
+    rom_rad: JointRange | None = Field(default=None, description="range of motion reached: least and greatest "
+                                                                 "measured angle of the run phase")
+    rom_ref_rad: JointRange | None = Field(default=None, description="the same of the reference")
+    log_rows: int | None = None
+    run_rows: int | None = None
+    problem: str | None = Field(default=None, description="why some numbers are missing (an unreadable log ...)")
+    links: Links
+
+
+class ProgressOut(BaseModel):
+    patient_id: str
+    sessions: list[SessionSummary] = Field(description="every finished session of the patient, oldest first")
+
+
+class AnklePathsOut(BaseModel):
+    """A session's ankle paths by forward kinematics (controller.model.kinematics.ankle_path_m)
+    with the session's link lengths; x forward, y up, hip at the origin [m]."""
+
+    session_id: str
+    phase: Literal["run", "all"]
+    rows_total: int = Field(description="log rows of the phase")
+    row: list[int] = Field(description="the log rows returned (0-based, evenly spaced, first and last kept)")
+    time_s: list[float]
+    ankle_x_m: list[float]
+    ankle_y_m: list[float]
+    ankle_ref_x_m: list[float]
+    ankle_ref_y_m: list[float]
+    path_length_m: float = Field(description="measured path length over every row of the phase")
+    ref_path_length_m: float
+    thigh_length_m: float
+    shank_length_m: float

@@ -42,6 +42,7 @@ CREATE INDEX IF NOT EXISTS sessions_patient ON sessions(patient_id);
 CREATE INDEX IF NOT EXISTS sessions_status ON sessions(status);
 CREATE TABLE IF NOT EXISTS patients (id TEXT PRIMARY KEY, display_name TEXT, created TEXT, data TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS recordings (id TEXT PRIMARY KEY, name TEXT, created TEXT, data TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS summaries (id TEXT PRIMARY KEY, file_key TEXT NOT NULL, data TEXT NOT NULL);
 """
 
 
@@ -243,6 +244,33 @@ class Store:
             rows = self._db.execute(f"SELECT * FROM sessions{clause} ORDER BY created DESC, id DESC LIMIT ? OFFSET ?",
                                     args + [limit, offset]).fetchall()
         return [dict(r) for r in rows], int(total)
+
+    def patient_sessions(self, patient_id: str, statuses: tuple[str, ...]) -> list[dict]:
+        """Every session of a patient with one of ``statuses``, oldest first."""
+        with self._lock:
+            rows = self._db.execute(
+                f"SELECT * FROM sessions WHERE patient_id = ? AND status IN ({','.join('?' * len(statuses))}) "
+                "ORDER BY created ASC, id ASC", (patient_id, *statuses)).fetchall()
+        return [dict(r) for r in rows]
+
+    # ------------------------------------------------------------- summaries (a cache)
+    def get_summary(self, session_id: str, file_key: str) -> dict | None:
+        """What app/server/progress.py read from a session's files, if they have not changed since
+        (``file_key``: their sizes and modification times). A cache: reindex may drop it."""
+        with self._lock:
+            row = self._db.execute("SELECT file_key, data FROM summaries WHERE id = ?", (session_id,)).fetchone()
+        if row is None or row["file_key"] != file_key:
+            return None
+        try:
+            data = json.loads(row["data"])
+        except ValueError:
+            return None
+        return data if isinstance(data, dict) else None
+
+    def put_summary(self, session_id: str, file_key: str, data: dict) -> None:
+        with self._lock:
+            self._db.execute("INSERT OR REPLACE INTO summaries VALUES (?,?,?)",
+                             (session_id, file_key, json.dumps(json_safe(data), allow_nan=False)))
 
     # --------------------------------------------------------------------------- patients
     def get_patient(self, patient_id: str) -> dict | None:
