@@ -1,0 +1,294 @@
+"""History, session page and progress view in a real browser against a live ``airgait serve``.
+
+Three short sessions of one patient are run over REST (sine 1, 0.5 and 0.8 Hz; the second stopped
+by POST /api/sessions/{id}/stop). The page is then checked on its data, never its pixels: the
+history table, a log downloaded through the page's own link, the session page's uPlot series
+(window.airgait.plots) against the log, the progress view's points against the progress endpoint.
+The expected numbers are computed here from the log with numpy (clinical degrees: hip flexion =
+pi/2 - hip_rad, knee flexion = knee_rad; the ankle by the double pendulum written out again).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.browser.conftest import shot
+
+PATIENT = "p-hist"
+DEG = 180.0 / math.pi
+REQUIRED = ["time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad"] + [
+    f"p_cmd_{m}_mpa" for m in ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor", "bi_flexor", "bi_extensor")]
+SETTLE_S = 1.0
+
+
+def parse_log(text: str) -> dict:
+    rows = list(csv.reader(io.StringIO(text)))
+    header = rows[0]
+    body = [r for r in rows[1:] if r]
+    return {name: (np.array([r[j] for r in body]) if name == "phase" else np.array([float(r[j]) for r in body]))
+            for j, name in enumerate(header)}
+
+
+def wait_status(client, sid, statuses, timeout_s=40.0):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        body = client.get(f"/api/sessions/{sid}").json()
+        if body["status"] in statuses or time.monotonic() > deadline:
+            return body
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def sessions(dashboard):
+    """Three sessions of PATIENT (run over REST), with their logs, metas and summaries."""
+    with httpx.Client(base_url=dashboard.base, headers=dashboard.headers, timeout=30.0) as c:
+        assert c.post("/api/patients", json={"id": PATIENT, "display_name": "History test"}).status_code == 201
+        out = []
+        for freq, force, stop in ((1.0, None, False), (0.5, 70.0, True), (0.8, None, False)):
+            body = {"trajectory": {"kind": "sine", "frequency_hz": freq}, "duration_s": 20.0 if stop else 2.0,
+                    "patient_id": PATIENT}
+            if force is not None:
+                body["base_force_n"] = force
+            r = c.post("/api/sessions", json=body)
+            assert r.status_code == 201, r.text
+            sid = r.json()["id"]
+            if stop:
+                deadline = time.monotonic() + 30
+                while time.monotonic() < deadline:
+                    live = c.get(f"/api/sessions/{sid}").json().get("live") or {}
+                    if live.get("phase") == "run" and live.get("periods", 0) > 0:  # past the approach
+                        break
+                    time.sleep(0.05)
+                time.sleep(1.5)
+                assert c.post(f"/api/sessions/{sid}/stop").json()["stopped"]
+            done = wait_status(c, sid, ("completed", "stopped", "aborted", "interrupted"))
+            assert done["status"] == ("stopped" if stop else "completed"), done
+            deadline = time.monotonic() + 10  # the server has let the session go (the device is free)
+            while c.get("/api/sessions?status=running").json()["total"] and time.monotonic() < deadline:
+                time.sleep(0.05)
+            log = parse_log(c.get(f"/api/sessions/{sid}/log.csv").text)
+            out.append({"id": sid, "status": done["status"], "frequency_hz": freq, "base_force_n": force or 60.0,
+                        "log": log, "meta": c.get(f"/api/sessions/{sid}/meta.json").json(),
+                        "summary": c.get(f"/api/sessions/{sid}/summary").json()})
+            time.sleep(1.1)  # distinct start seconds (session ids and the progress' time axis)
+        progress = c.get(f"/api/patients/{PATIENT}/progress").json()
+    return {"items": out, "progress": progress}
+
+
+def run_mask(log):
+    return log["phase"] == "run" if "phase" in log else np.ones(len(log["time_s"]), bool)
+
+
+def log_rmse_deg(log, joint):
+    run = run_mask(log)
+    t = log["time_s"][run]
+    keep = t >= t[0] + SETTLE_S
+    e = log[f"{joint}_rad"][run][keep] - log[f"{joint}_ref_rad"][run][keep]
+    return float(np.sqrt(np.mean(e * e))) * DEG
+
+
+def log_rom_flexion_deg(log, joint):
+    v = log[f"{joint}_rad"][run_mask(log)]
+    if joint == "hip":
+        return [(math.pi / 2 - v.max()) * DEG, (math.pi / 2 - v.min()) * DEG]
+    return [v.min() * DEG, v.max() * DEG]
+
+
+def goto(page, hash_, ready_selector):
+    page.evaluate(f"location.hash = {hash_!r}")
+    page.wait_for_selector(ready_selector, timeout=30000)
+
+
+def test_history_lists_the_sessions_with_status_metrics_and_a_working_log_link(signed_in, sessions, tmp_path):
+    page = signed_in
+    goto(page, "#/history", "#history-table")
+    page.wait_for_selector("main[data-loaded='true']")
+    page.select_option("#history-patient", PATIENT)
+    page.wait_for_function(f"document.querySelectorAll('#history-table tbody tr').length === {len(sessions['items'])}"
+                           " && document.querySelector('main').dataset.loaded === 'true'")
+    rows = page.eval_on_selector_all("#history-table tbody tr", """trs => trs.map(tr => ({
+        id: tr.dataset.sessionId, status: tr.dataset.status,
+        statusText: tr.querySelector('[data-col=status]').innerText,
+        cells: Object.fromEntries([...tr.querySelectorAll('td[data-col]')].map(td => [td.dataset.col,
+               {text: td.innerText, value: td.dataset.value}])),
+        log: tr.querySelector('a.download-log').getAttribute('href'),
+        meta: tr.querySelector('a.download-meta').getAttribute('href')}))""")
+    items = sessions["items"]
+    assert [r["id"] for r in rows] == [s["id"] for s in reversed(items)]  # newest first
+    for r in rows:
+        s = next(i for i in items if i["id"] == r["id"])
+        assert r["status"] == s["status"]
+        assert s["status"] in r["statusText"] and any(sym in r["statusText"] for sym in "✔■✖⚠")  # not colour alone
+        for joint in ("hip", "knee"):
+            shown = float(r["cells"][f"rms_{joint}_deg"]["value"])
+            assert shown == pytest.approx(log_rmse_deg(s["log"], joint), rel=1e-5)
+            assert float(r["cells"][f"rms_{joint}_deg"]["text"]) == pytest.approx(shown, abs=0.006)
+            rom = [float(v) for v in r["cells"][f"rom_{joint}_deg"]["value"].split(",")]
+            assert rom == pytest.approx(log_rom_flexion_deg(s["log"], joint), abs=1e-9)
+        assert f"{s['frequency_hz']:.2f} Hz" in r["cells"]["trajectory"]["text"]
+        assert f"{s['base_force_n']:.0f} N" in r["cells"]["controller"]["text"]
+        assert r["log"] == f"/api/sessions/{s['id']}/log.csv" and r["meta"] == f"/api/sessions/{s['id']}/meta.json"
+    assert "Sessions 1–3 of 3" in page.inner_text("#history-info")
+    shot(page, "history")
+
+    # The log, downloaded through the page's own link (the browser's cookie, no token).
+    stopped = next(i for i in items if i["status"] == "stopped")
+    with page.expect_download() as info:
+        page.click(f"tr[data-session-id='{stopped['id']}'] a.download-log")
+    path = tmp_path / "log.csv"
+    info.value.save_as(path)
+    text = path.read_text()
+    header = text.splitlines()[0].split(",")
+    assert all(c in header for c in REQUIRED)  # docs/formats.md: by name, any order
+    log = parse_log(text)
+    meta = stopped["meta"]
+    assert len(log["time_s"]) == meta["periods"] == stopped["summary"]["log_rows"]
+    assert log["time_s"][-1] - log["time_s"][0] == pytest.approx(meta["session_time_s"], abs=1e-6)
+    assert np.all(np.diff(log["time_s"]) > 0)
+    assert np.allclose(np.diff(log["time_s"]), 1.0 / meta["rate_hz"], atol=1e-6)
+    # Cut short by the stop: the run phase is shorter than the 20 s asked for, the retreat follows.
+    run = run_mask(log)
+    assert 0.5 < log["time_s"][run][-1] - log["time_s"][run][0] < 15.0
+    assert "retreat" in set(log.get("phase", []))
+    with page.expect_download() as info:
+        page.click(f"tr[data-session-id='{stopped['id']}'] a.download-meta")
+    info.value.save_as(tmp_path / "meta.json")
+    assert '"session_id"' in (tmp_path / "meta.json").read_text()
+    assert not page.js_errors
+
+
+def series(page, name):
+    """A time plot's data: [x, series 1, ...] as lists (null for a gap)."""
+    return page.evaluate(f"window.airgait.plots[{name!r}].data.map(a => Array.from(a))")
+
+
+def rows_of(log_t, drawn_t):
+    """The log rows the drawn times are (each drawn point must be a logged row)."""
+    idx = np.searchsorted(log_t, np.asarray(drawn_t) - 1e-9)
+    idx = np.clip(idx, 0, len(log_t) - 1)
+    np.testing.assert_allclose(log_t[idx], drawn_t, atol=1e-9)
+    return idx
+
+
+def test_session_page_figures_are_the_log(signed_in, sessions):
+    page = signed_in
+    s = next(i for i in sessions["items"] if i["status"] == "stopped")
+    log = s["log"]
+    goto(page, "#/history", "#history-table")
+    page.select_option("#history-patient", PATIENT)
+    page.wait_for_selector(f"tr[data-session-id='{s['id']}'] a.open-session")
+    t0 = time.monotonic()
+    page.click(f"tr[data-session-id='{s['id']}'] a.open-session")
+    page.wait_for_selector("main[data-figures='ready']", timeout=30000)
+    ready_s = time.monotonic() - t0
+    assert page.url.endswith(f"#/sessions/{s['id']}")
+    assert "stopped" in page.inner_text("#session-status")
+
+    # Hip and knee: same time span as the log, every point a logged row, degrees converted right.
+    for joint, conv in (("hip", lambda v: (math.pi / 2 - v) * DEG), ("knee", lambda v: v * DEG)):
+        t, ref, meas = series(page, f"session_{joint}")
+        assert t[0] == pytest.approx(log["time_s"][0], abs=1e-9)
+        assert t[-1] == pytest.approx(log["time_s"][-1], abs=1e-9)
+        idx = rows_of(log["time_s"], t)
+        np.testing.assert_allclose(ref, conv(log[f"{joint}_ref_rad"][idx]), atol=1e-9)
+        np.testing.assert_allclose(meas, conv(log[f"{joint}_rad"][idx]), atol=1e-9)
+        # The extremes of the log are drawn (the range of motion survives any thinning).
+        full = conv(log[f"{joint}_rad"])
+        assert max(meas) == pytest.approx(full.max(), abs=1e-9) and min(meas) == pytest.approx(full.min(), abs=1e-9)
+    # The six pressures.
+    p = series(page, "session_pressure")
+    assert len(p) == 7
+    idx = rows_of(log["time_s"], p[0])
+    for k, m in enumerate(("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor", "bi_flexor", "bi_extensor")):
+        np.testing.assert_allclose(p[k + 1], log[f"p_cmd_{m}_mpa"][idx], atol=1e-12)
+        assert all(0.0 <= v <= 0.5 + 1e-12 for v in p[k + 1])  # the safety layer's range
+    # The ankle path: the double pendulum of the logged angles; length as over every run row.
+    links = s["meta"]["model"]["parameters"]["links"]
+    l1, l2 = links["thigh_length_m"], links["shank_length_m"]
+    _, (mx, my), (rx, ry) = page.evaluate("window.airgait.plots.session_ankle.data.map(a => a && a.map(b => Array.from(b)))")
+    run = run_mask(log)
+    th1, th2 = log["hip_rad"][run], log["knee_rad"][run]
+    x, y = l1 * np.cos(th1) + l2 * np.cos(th1 + th2), -l1 * np.sin(th1) - l2 * np.sin(th1 + th2)
+    length = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+    drawn = float(np.sum(np.hypot(np.diff(mx), np.diff(my))))
+    assert len(mx) == min(3000, int(run.sum()))
+    assert drawn == pytest.approx(length, rel=1e-9 if len(mx) == run.sum() else 0.05)
+    assert page.evaluate("window.airgait.sessionFigures.ankle.pathLengthM") == pytest.approx(length, rel=1e-9)
+    r1, r2 = log["hip_ref_rad"][run], log["knee_ref_rad"][run]
+    np.testing.assert_allclose(ry[0], -l1 * np.sin(r1[0]) - l2 * np.sin(r1[0] + r2[0]), atol=1e-12)
+    # Metrics shown as in the log.
+    shown = page.inner_text("td[data-col='rms_hip_deg']")
+    assert float(shown) == pytest.approx(log_rmse_deg(log, "hip"), abs=0.006)
+    # The 3D view is embedded when the server has it; otherwise the page says so.
+    assert page.locator("#viewer-frame").count() == 1 or page.locator("#viewer-missing").count() == 1
+    assert not page.js_errors
+    print(f"session page: figures ready {ready_s * 1000:.0f} ms after the click ({len(log['time_s'])} log rows)")
+    shot(page, "session")
+
+
+def test_thinning_keeps_every_extreme_and_the_budget(signed_in):
+    """The figures' thinning of a long log (a 60 s session at 200 Hz: 12000 rows), in the browser."""
+    out = signed_in.evaluate("""async () => {
+        const f = await import('/static/js/figures.js');
+        const n = 12000, a = new Float64Array(n), b = new Float64Array(n);
+        for (let i = 0; i < n; i++) { a[i] = Math.sin(2 * Math.PI * i / 200) + 0.01 * Math.sin(i * 7.3);
+                                      b[i] = Math.cos(2 * Math.PI * i / 137); }
+        a[4321] = 5; b[777] = -5;
+        const idx = Array.from(f.decimateIndices(n, [a, b], 2000));
+        const pa = idx.map(i => a[i]), pb = idx.map(i => b[i]);
+        return {len: idx.length, first: idx[0], last: idx[idx.length - 1],
+                sorted: idx.every((v, k) => k === 0 || v > idx[k - 1]),
+                maxA: Math.max(...pa), minB: Math.min(...pb), has4321: idx.includes(4321), has777: idx.includes(777),
+                small: f.decimateIndices(50, [a], 2000).length};
+    }""")
+    assert out["len"] <= 2000 and out["len"] > 1000
+    assert out["first"] == 0 and out["last"] == 11999 and out["sorted"]
+    assert out["has4321"] and out["has777"] and out["maxA"] == 5 and out["minB"] == -5
+    assert out["small"] == 50
+
+
+def test_progress_view_one_point_per_session_with_the_endpoints_numbers(signed_in, sessions):
+    page = signed_in
+    progress = sessions["progress"]["sessions"]
+    items = sessions["items"]
+    assert [r["id"] for r in progress] == [i["id"] for i in items]  # oldest first, all three finished
+    goto(page, f"#/patients/{PATIENT}/progress", "main[data-loaded='true']")
+    n = len(items)
+    err = series(page, "progress_error")
+    rom = series(page, "progress_rom")
+    settings = series(page, "progress_settings")
+    for data in (err, rom, settings):
+        assert all(len(col) == n for col in data)  # one point per session
+    starts = [np.datetime64(r["started"].replace("+00:00", "")).astype("datetime64[us]").astype(float) / 1e6
+              for r in progress]
+    np.testing.assert_allclose(err[0], starts, atol=1e-3)
+    for k, (row, item) in enumerate(zip(progress, items)):
+        for j, joint in enumerate(("hip", "knee")):
+            assert err[1 + j][k] == pytest.approx(row["rmse_rad"][joint] * DEG, rel=1e-12)
+            assert err[1 + j][k] == pytest.approx(log_rmse_deg(item["log"], joint), rel=1e-5)
+            lo, hi = log_rom_flexion_deg(item["log"], joint)
+            assert rom[1 + 2 * j][k] == pytest.approx(hi, abs=1e-9)  # max flexion
+            assert rom[2 + 2 * j][k] == pytest.approx(lo, abs=1e-9)
+        assert settings[1][k] == row["base_force_n"] == item["base_force_n"]
+        assert settings[2][k] == row["frequency_hz"] == item["frequency_hz"]
+    table = page.eval_on_selector_all("#progress-table tbody tr", "trs => trs.map(tr => tr.dataset.sessionId)")
+    assert table == [r["id"] for r in progress]
+    assert page.inner_text("#progress-table tbody tr:nth-child(2) td[data-col='status']").strip().endswith("stopped")
+    assert not page.js_errors
+    shot(page, "progress")
+
+
+def test_unknown_session_and_patient_say_so(signed_in):
+    page = signed_in
+    goto(page, "#/sessions/no-such-session", "#session-status")
+    page.wait_for_function("document.querySelector('#session-status').innerText.includes('No session')")
+    goto(page, "#/patients/nobody/progress", "#progress-info")
+    page.wait_for_function("document.querySelector('#progress-info').innerText.includes('No patient')")
+    assert not page.js_errors
