@@ -292,3 +292,41 @@ def test_unknown_session_and_patient_say_so(signed_in):
     goto(page, "#/patients/nobody/progress", "#progress-info")
     page.wait_for_function("document.querySelector('#progress-info').innerText.includes('No patient')")
     assert not page.js_errors
+
+
+def test_log_parser_in_the_browser_reads_a_60_s_log_and_refuses_damage(signed_in, sessions, dashboard):
+    """static/js/csv.js on a 60 s log at 200 Hz (12000 rows, made from a real log's lines, columns
+    in reverse order: by name, not order), a last line cut short, and damaged logs (one-line errors)."""
+    real = httpx.get(dashboard.base + sessions["items"][0]["summary"]["links"]["log"], headers=dashboard.headers).text
+    lines = [line for line in real.splitlines() if line]
+    header, body = lines[0].split(","), [line.split(",") for line in lines[1:]]
+    order = list(reversed(range(len(header))))
+    rows = [[f"{k * 0.005:.6f}" if header[j] == "time_s" else body[k % len(body)][j] for j in order]
+            for k in range(12000)]
+    head = ",".join(header[j] for j in order)
+    text = head + "\n" + "\n".join(",".join(r) for r in rows) + "\n" + ",".join(rows[0][: len(order) // 2])
+    hip_at = order.index(header.index("hip_rad"))
+    bad_row = list(rows[1])
+    bad_row[hip_at] = "1.2.3"
+    damaged = head + "\n" + ",".join(rows[0]) + "\n" + ",".join(bad_row) + "\n" + ",".join(rows[2]) + "\n"
+    out = signed_in.evaluate("""async ([text, damaged]) => {
+        const c = await import('/static/js/csv.js'), f = await import('/static/js/figures.js');
+        const t0 = performance.now();
+        const log = c.parseLog(text);
+        const idx = f.decimateIndices(log.rows, [log.columns.hip_rad, log.columns.knee_rad], 2000);
+        const ms = performance.now() - t0;
+        const errors = [];
+        for (const bad of ['', 'time_s,hip_rad\\n0,1\\n', damaged]) {
+            try { c.parseLog(bad); errors.push(null); } catch (e) { errors.push(e.message); }
+        }
+        return {rows: log.rows, t_last: log.columns.time_s[log.rows - 1], hip7: log.columns.hip_rad[7],
+                phase7: log.text.phase ? log.text.phase[7] : null, drawn: idx.length, ms, errors};
+    }""", [text, damaged])
+    assert out["rows"] == 12000 and out["t_last"] == pytest.approx(11999 * 0.005)  # the cut line dropped
+    assert out["hip7"] == float(body[7][header.index("hip_rad")])
+    assert out["phase7"] == body[7][header.index("phase")]
+    assert out["drawn"] <= 2000
+    assert out["errors"][0] == "the log is empty"
+    assert "lacks column(s)" in out["errors"][1] and "hip_ref_rad" in out["errors"][1]
+    assert out["errors"][2] == "log line 3: column hip_rad holds '1.2.3', not a number"
+    print(f"csv.js: 12000-row log parsed and thinned in {out['ms']:.0f} ms")

@@ -8,6 +8,8 @@ import { angleFigures, ankleFigure, linkStyles, pressureFigure, register, unregi
 import { viewerFrame } from "../viewer.js";
 import { FINISHED, controllerText, downloads, h, romDeg, romText, statusBadge, trajectoryText, when } from "./history.js";
 
+// A log larger than this is not parsed in the page (about 250 bytes a row): download it instead.
+const MAX_LOG_BYTES = 60e6;
 const PLOTS = ["session_hip", "session_knee", "session_pressure", "session_ankle"];
 
 function kv(caption, rows) {
@@ -52,6 +54,19 @@ function metricsTable(s) {
     ["Hip flexion reached [deg]", `${romText(romDeg(s, "hip"))} (reference ${romText(romDeg(s, "hip", "rom_ref_rad"))})`, "rom_hip_deg"],
     ["Knee flexion reached [deg]", `${romText(romDeg(s, "knee"))} (reference ${romText(romDeg(s, "knee", "rom_ref_rad"))})`, "rom_knee_deg"],
   ]);
+}
+
+// "approach 0.00-2.80 s, run 2.81-4.33 s, retreat ..." from the log's phase column.
+function phaseSpans(log) {
+  const phase = log.text.phase;
+  if (!phase) return "";
+  const t = log.columns.time_s;
+  const spans = [];
+  for (let i = 0; i < log.rows; i++) {
+    if (!spans.length || spans[spans.length - 1].name !== phase[i]) spans.push({ name: phase[i], t0: t[i], t1: t[i] });
+    else spans[spans.length - 1].t1 = t[i];
+  }
+  return spans.map((p) => `${p.name} ${fmt(p.t0, 2)}–${fmt(p.t1, 2)} s`).join(", ");
 }
 
 async function viewerPanel(ctx, id) {
@@ -103,8 +118,13 @@ export async function mount(el, ctx, params) {
   // The figures from the log.
   try {
     const t0 = performance.now();
-    const text = await ctx.api.get(session.links.log, { timeoutMs: 60000 });
-    const log = parseLog(text);
+    const response = await ctx.api.get(session.links.log, { timeoutMs: 60000, raw: true });
+    const bytes = Number(response.headers.get("content-length") || 0);
+    if (bytes > MAX_LOG_BYTES) {
+      throw new Error(`the log is ${(bytes / 1e6).toFixed(0)} MB, more than this page draws ` +
+        `(${MAX_LOG_BYTES / 1e6} MB, about ${Math.round(MAX_LOG_BYTES / 250 / 200 / 60)} min at 200 Hz); download it instead`);
+    }
+    const log = parseLog(await response.text());
     const angles = angleFigures(figs, log);
     register(ctx, "session_hip", angles.plots.hip);
     register(ctx, "session_knee", angles.plots.knee);
@@ -120,8 +140,10 @@ export async function mount(el, ctx, params) {
       ankleBox.append(h("p", { class: "note", text: `No ankle path: ${error.message}` }));
     }
     const running = !FINISHED.has(session.status);
+    const phases = phaseSpans(log);
     figNote.textContent = `${log.rows} log rows, ${fmt(log.columns.time_s[log.rows - 1] - log.columns.time_s[0], 2)} s` +
       (angles.rows.length < log.rows ? `; drawn from ${angles.rows.length} of them (each stretch's least and greatest values kept)` : "") +
+      (phases ? `; ${phases}` : "") +
       (running ? "; the session is still running: reload for the rest" : "") +
       ` (${Math.round(performance.now() - t0)} ms)`;
     el.dataset.figures = "ready";
