@@ -96,8 +96,11 @@ def dashboard(tmp_path_factory):
         server.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
+    # Per module, not per session: Playwright's sync API keeps an asyncio loop running in the main
+    # thread while it lives, and the test modules after tests/browser/ that call asyncio.run()
+    # (tests/test_server_api.py's raw ASGI requests) fail under a session-wide one.
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
