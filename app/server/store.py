@@ -4,7 +4,8 @@ The folders are the truth: ``<root>/<session_id>/{log.csv,meta.json}`` (docs/for
 ``<root>/_patients/<patient_id>.json``, ``<root>/_recordings/<recording_id>.{csv,json}``.
 ``<root>/index.sqlite`` (the standard library's sqlite3, WAL mode) indexes them for listing and
 filtering, and :meth:`Store.reindex` rebuilds it from the folders (``airgait reindex``; the server
-does so when it is missing). A session whose meta.json still says ``running`` when no loop runs
+does so when it is missing). Its ``summaries`` table caches what app/server/progress.py reads from
+a finished session's log (keyed by the files' sizes and times): a cache, never the truth. A session whose meta.json still says ``running`` when no loop runs
 it was cut short: it is ``interrupted``, and its log stays readable up to the last flush.
 
 No string a client sends becomes a path unchecked: every id matches its pattern (``ID_PATTERN``:
