@@ -156,6 +156,11 @@ def test_metrics_from_the_log_when_meta_has_none(setup):
             assert copy["rmse_rad"][j] == pytest.approx(rmse[j], rel=1e-6)
             assert copy["rmse_rad"][j] == pytest.approx(original["rmse_rad"][j], rel=1e-6)
             assert copy["rom_rad"][j] == original["rom_rad"][j]
+            # As the session computed them (the same lag range and one cycle of reference path).
+            assert copy["delay_s"][j] == pytest.approx(original["delay_s"][j], abs=1e-4)
+            assert copy["max_error_rad"][j] == pytest.approx(original["max_error_rad"][j], rel=1e-6)
+        assert copy["ankle_path_deviation_m"] == pytest.approx(original["ankle_path_deviation_m"], rel=1e-3)
+        assert copy["ankle_rmse_m"] == pytest.approx(original["ankle_rmse_m"], rel=1e-6)
     finally:
         shutil.rmtree(dst)
         client.app.state.manager.store.reindex()

@@ -49,6 +49,13 @@ def session_links(meta: dict | None, fallback: Links) -> Links:
         return fallback
 
 
+def _trajectory_period_s(meta: dict | None) -> float | None:
+    traj = (meta or {}).get("trajectory") or {}
+    frequency = _finite(traj.get("frequency_hz"))
+    period = _finite(traj.get("period_s")) or (1.0 / frequency if frequency else None)
+    return period if period and period > 0 else None
+
+
 def _file_key(folder: Path) -> str:
     parts = [str(SUMMARY_VERSION)]
     for name in ("log.csv", "meta.json"):
@@ -103,10 +110,17 @@ def _from_log(folder: Path, meta: dict | None, links: Links, need_metrics: bool)
         from controller.control.metrics import DEFAULT_SETTLE_S, tracking_metrics
 
         settle = _finite(((meta or {}).get("request") or {}).get("settle_s"))
+        period = _trajectory_period_s(meta)
+        rate = _finite((meta or {}).get("rate_hz"))
+        # As the session computes them (runtime/session.py): lags within half a cycle, the
+        # reference path's shape from one cycle of samples.
+        cycle = int(round(period * rate)) if period and rate and period * rate >= 4 else None
         sat = log.columns.get("saturation_mask")
         m = tracking_metrics(t[run], log["hip_ref_rad"][run], log["knee_ref_rad"][run], log["hip_rad"][run],
                              log["knee_rad"][run], links, saturation_mask=None if sat is None else sat[run],
-                             settle_s=DEFAULT_SETTLE_S if settle is None else settle)
+                             settle_s=DEFAULT_SETTLE_S if settle is None else settle,
+                             max_lag_s=0.5 * period if period else None,
+                             period_samples=cycle if cycle and cycle < out["run_rows"] else None)
         out["log_metrics"] = json_safe(m.as_dict())
     return out
 
@@ -137,7 +151,7 @@ def summarize(store, row: dict, fallback_links: Links, current_id: str | None = 
     ctrl = (meta or {}).get("controller") or {}
     request = (meta or {}).get("request") or {}
     frequency = _finite(traj.get("frequency_hz"))
-    period = _finite(traj.get("period_s")) or (1.0 / frequency if frequency else None)
+    period = _trajectory_period_s(meta)
     run_s = logged.get("run_s")
     m = metrics or {}
     return json_safe({

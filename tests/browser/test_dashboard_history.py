@@ -330,3 +330,53 @@ def test_log_parser_in_the_browser_reads_a_60_s_log_and_refuses_damage(signed_in
     assert "lacks column(s)" in out["errors"][1] and "hip_ref_rad" in out["errors"][1]
     assert out["errors"][2] == "log line 3: column hip_rad holds '1.2.3', not a number"
     print(f"csv.js: 12000-row log parsed and thinned in {out['ms']:.0f} ms")
+
+
+def test_history_pages_through_many_sessions_rebuilt_from_the_folders(page, dashboard, sessions, tmp_path):
+    """A sessions folder of 45 sessions (copies of a real one) and no index: the server rebuilds the
+    index from the folders; the history pages through them 20 at a time, newest first."""
+    import json
+    import shutil
+
+    from tests.browser.conftest import DashboardServer
+
+    root = tmp_path / "many"
+    (root / "_patients").mkdir(parents=True)
+    shutil.copy(dashboard.sessions_dir / "_patients" / f"{PATIENT}.json", root / "_patients")
+    src = dashboard.sessions_dir / sessions["items"][0]["id"]
+    ids = []
+    for k in range(45):
+        sid = f"20250101T{k // 60:02d}{k % 60:02d}00Z-sine-{k:06x}"
+        shutil.copytree(src, root / sid)
+        meta = json.loads((root / sid / "meta.json").read_text())
+        meta["session_id"], meta["start_time"] = sid, f"2025-01-01T{k // 60:02d}:{k % 60:02d}:00+00:00"
+        (root / sid / "meta.json").write_text(json.dumps(meta))
+        ids.append(sid)
+    server = DashboardServer(root).start()
+    try:
+        page.goto(server.printed_url())
+        page.wait_for_function("window.airgait && window.airgait.orthosis !== null")
+        goto(page, "#/history", "main[data-loaded='true']")
+        page.select_option("#history-patient", PATIENT)
+        seen = []
+        for first, last in ((1, 20), (21, 40), (41, 45)):
+            page.wait_for_function(f"document.querySelector('#history-info').innerText.startsWith("
+                                   f"'Sessions {first}–{last} of 45') && document.querySelector('main')"
+                                   ".dataset.loaded === 'true'")
+            page_ids = page.eval_on_selector_all("#history-table tbody tr", "trs => trs.map(t => t.dataset.sessionId)")
+            assert len(page_ids) == last - first + 1
+            seen += page_ids
+            if last < 45:
+                assert page.is_enabled("#history-next")
+                page.click("#history-next")
+        assert page.is_disabled("#history-next") and page.is_enabled("#history-prev")
+        assert seen == list(reversed(ids))  # newest first, none twice, none missed
+        # Every copy has the original's numbers (the summary of each read from its own files).
+        shown = page.eval_on_selector_all("#history-table td[data-col='rms_hip_deg']", "tds => tds.map(t => t.dataset.value)")
+        assert len(shown) == 5
+        assert [float(v) for v in shown] == pytest.approx([log_rmse_deg(sessions["items"][0]["log"], "hip")] * 5, rel=1e-5)
+        page.click("#history-prev")
+        page.wait_for_function("document.querySelector('#history-info').innerText.startsWith('Sessions 21–40 of 45')")
+        assert not page.js_errors
+    finally:
+        server.stop()
