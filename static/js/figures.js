@@ -15,11 +15,19 @@ const MUSCLE_STYLES = [
 ];
 
 // Indices of the rows to draw: all when n <= maxPoints; else per bucket the first row and the
-// rows of each series' least and greatest value, plus the last row.
+// rows of each series' least and greatest value, plus the last row. As many buckets as fit in
+// maxPoints (the series often share their extremes' rows, so first try a bucket per 3 points).
 export function decimateIndices(n, series, maxPoints) {
   if (n <= maxPoints) return Int32Array.from({ length: n }, (_, i) => i);
-  const perBucket = 1 + 2 * series.length;
-  const buckets = Math.max(1, Math.floor((maxPoints - 1) / perBucket));
+  let buckets = Math.max(1, Math.floor((maxPoints - 1) / 3));
+  for (;;) {
+    const idx = bucketIndices(n, series, buckets);
+    if (idx.length <= maxPoints || buckets === 1) return idx;
+    buckets = Math.max(1, Math.min(buckets - 1, Math.floor(buckets * 0.97 * maxPoints / idx.length)));
+  }
+}
+
+function bucketIndices(n, series, buckets) {
   const size = n / buckets;
   const keep = new Uint8Array(n);
   keep[n - 1] = 1;
@@ -37,9 +45,11 @@ export function decimateIndices(n, series, maxPoints) {
       keep[iMax] = 1;
     }
   }
-  const out = [];
-  for (let i = 0; i < n; i++) if (keep[i]) out.push(i);
-  return Int32Array.from(out);
+  let count = 0;
+  for (let i = 0; i < n; i++) count += keep[i];
+  const out = new Int32Array(count);
+  for (let i = 0, k = 0; i < n; i++) if (keep[i]) out[k++] = i;
+  return out;
 }
 
 function pick(values, idx) {

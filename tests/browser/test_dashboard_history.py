@@ -101,6 +101,14 @@ def log_rom_flexion_deg(log, joint):
     return [v.min() * DEG, v.max() * DEG]
 
 
+def no_placeholders(page):
+    """No value shown as JavaScript's null, undefined or NaN."""
+    import re
+
+    text = page.inner_text("main")
+    assert not re.search(r"\b(null|undefined|NaN)\b", text), text[:2000]
+
+
 def goto(page, hash_, ready_selector):
     page.evaluate(f"location.hash = {hash_!r}")
     page.wait_for_selector(ready_selector, timeout=30000)
@@ -136,6 +144,7 @@ def test_history_lists_the_sessions_with_status_metrics_and_a_working_log_link(s
         assert f"{s['base_force_n']:.0f} N" in r["cells"]["controller"]["text"]
         assert r["log"] == f"/api/sessions/{s['id']}/log.csv" and r["meta"] == f"/api/sessions/{s['id']}/meta.json"
     assert "Sessions 1–3 of 3" in page.inner_text("#history-info")
+    no_placeholders(page)
     shot(page, "history")
 
     # The log, downloaded through the page's own link (the browser's cookie, no token).
@@ -190,6 +199,7 @@ def test_session_page_figures_are_the_log(signed_in, sessions):
     ready_s = time.monotonic() - t0
     assert page.url.endswith(f"#/sessions/{s['id']}")
     assert "stopped" in page.inner_text("#session-status")
+    no_placeholders(page)
 
     # Hip and knee: same time span as the log, every point a logged row, degrees converted right.
     for joint, conv in (("hip", lambda v: (math.pi / 2 - v) * DEG), ("knee", lambda v: v * DEG)):
@@ -281,6 +291,7 @@ def test_progress_view_one_point_per_session_with_the_endpoints_numbers(signed_i
     table = page.eval_on_selector_all("#progress-table tbody tr", "trs => trs.map(tr => tr.dataset.sessionId)")
     assert table == [r["id"] for r in progress]
     assert page.inner_text("#progress-table tbody tr:nth-child(2) td[data-col='status']").strip().endswith("stopped")
+    no_placeholders(page)
     assert not page.js_errors
     shot(page, "progress")
 
@@ -352,6 +363,7 @@ def test_history_pages_through_many_sessions_rebuilt_from_the_folders(page, dash
         meta["session_id"], meta["start_time"] = sid, f"2025-01-01T{k // 60:02d}:{k % 60:02d}:00+00:00"
         (root / sid / "meta.json").write_text(json.dumps(meta))
         ids.append(sid)
+    long_id, long_log = _long_session(root, src)
     server = DashboardServer(root).start()
     try:
         page.goto(server.printed_url())
@@ -377,6 +389,63 @@ def test_history_pages_through_many_sessions_rebuilt_from_the_folders(page, dash
         assert [float(v) for v in shown] == pytest.approx([log_rmse_deg(sessions["items"][0]["log"], "hip")] * 5, rel=1e-5)
         page.click("#history-prev")
         page.wait_for_function("document.querySelector('#history-info').innerText.startsWith('Sessions 21–40 of 45')")
+        _check_long_session_page(page, long_id, long_log, json.loads((src / "meta.json").read_text()))
         assert not page.js_errors
     finally:
         server.stop()
+
+
+def _long_session(root, src):
+    """A 60 s session at 200 Hz (12000 rows): the real log's run rows (two whole cycles of a 1 Hz
+    sine) repeated, session time continued; with another patient so the paging above is unchanged."""
+    import json
+    import shutil
+
+    sid = "20240101T000000Z-sine-10n9"
+    shutil.copytree(src, root / sid)
+    lines = (src / "log.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    it, ip = header.index("time_s"), header.index("phase")
+    run = [line.split(",") for line in lines[1:] if line and line.split(",")[ip] == "run"]
+    run = run[: (len(run) // 200) * 200]  # whole cycles
+    rows = []
+    for k in range(12000):
+        cells = list(run[k % len(run)])
+        cells[it] = f"{k * 0.005:.6f}"
+        rows.append(",".join(cells))
+    (root / sid / "log.csv").write_text(lines[0] + "\n" + "\n".join(rows) + "\n")
+    meta = json.loads((root / sid / "meta.json").read_text())
+    meta.update(session_id=sid, periods=12000, session_time_s=59.995, start_time="2024-01-01T00:00:00+00:00")
+    (root / sid / "meta.json").write_text(json.dumps(meta))
+    server = json.loads((root / sid / "session.json").read_text())
+    server["patient_id"] = None
+    (root / sid / "session.json").write_text(json.dumps(server))
+    return sid, parse_log((root / sid / "log.csv").read_text())
+
+
+def _check_long_session_page(page, sid, log, meta):
+    t0 = time.monotonic()
+    goto(page, f"#/sessions/{sid}", "main[data-figures='ready']")
+    ready_ms = 1000 * (time.monotonic() - t0)
+    assert len(log["time_s"]) == 12000
+    for joint, conv in (("hip", lambda v: (math.pi / 2 - v) * DEG), ("knee", lambda v: v * DEG)):
+        t, ref, meas = series(page, f"session_{joint}")
+        assert 1000 < len(t) <= 2000  # thinned for drawing
+        assert t[0] == log["time_s"][0] and t[-1] == pytest.approx(59.995, abs=1e-9)
+        idx = rows_of(log["time_s"], t)
+        np.testing.assert_allclose(meas, conv(log[f"{joint}_rad"][idx]), atol=1e-9)
+        np.testing.assert_allclose(ref, conv(log[f"{joint}_ref_rad"][idx]), atol=1e-9)
+        full = conv(log[f"{joint}_rad"])
+        assert max(meas) == pytest.approx(full.max(), abs=1e-9) and min(meas) == pytest.approx(full.min(), abs=1e-9)
+    _, (mx, my), _ = page.evaluate("window.airgait.plots.session_ankle.data.map(a => a && a.map(b => Array.from(b)))")
+    links = meta["model"]["parameters"]["links"]
+    l1, l2 = links["thigh_length_m"], links["shank_length_m"]
+    th1, th2 = log["hip_rad"], log["knee_rad"]
+    x, y = l1 * np.cos(th1) + l2 * np.cos(th1 + th2), -l1 * np.sin(th1) - l2 * np.sin(th1 + th2)
+    full = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+    assert len(mx) == 3000
+    assert float(np.sum(np.hypot(np.diff(mx), np.diff(my)))) == pytest.approx(full, rel=0.05)  # chords of 4 rows
+    assert "drawn from" in page.inner_text("#figures-note")
+    no_placeholders(page)
+    print(f"session page of a 60 s log (12000 rows): figures ready {ready_ms:.0f} ms after navigation")
+    shot(page, "session-long")

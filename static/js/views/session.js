@@ -106,10 +106,10 @@ export async function mount(el, ctx, params) {
     el.dataset.figures = "none";
     return () => unregister(ctx, PLOTS);
   }
-  status.append(statusBadge(session.status), session.reason ? h("span", { class: "reason", id: "session-reason", text: ` ${session.reason}` }) : null,
+  status.append(...[statusBadge(session.status), session.reason ? h("span", { class: "reason", id: "session-reason", text: ` ${session.reason}` }) : null,
     " ", downloads(session.links, id),
     session.patient_id ? h("span", {}, " · ", h("a", { href: `#/patients/${session.patient_id}/progress`, text: `Progress of ${session.patient_id}` })) : null,
-    " · ", h("a", { href: "#/history", text: "History" }));
+    " · ", h("a", { href: "#/history", text: "History" })].filter((c) => c !== null));
   tables.append(settingsTable(summary, session), metricsTable(summary));
   if (summary.problem) tables.append(h("p", { class: "note", id: "summary-problem", text: summary.problem }));
   const ankleBox = h("div", { id: "ankle-box" });
