@@ -245,3 +245,23 @@ def test_routes_are_guarded_and_in_the_schema(setup):
     for path in ("/api/sessions/{session_id}/summary", "/api/sessions/{session_id}/ankle",
                  "/api/patients/{patient_id}/progress"):
         assert "404" in paths[path]["get"]["responses"]
+
+
+def test_a_running_session_has_its_settings_and_no_log_numbers_yet(setup):
+    client, _, _ = setup
+    r = client.post("/api/sessions", json={"duration_s": 30.0, "patient_id": "p-prog"})
+    assert r.status_code == 201
+    sid = r.json()["id"]
+    try:
+        wait_status(client, sid, ("running", "approaching"))
+        summary = client.get(f"/api/sessions/{sid}/summary").json()
+        assert summary["status"] in ("pending", "approaching", "running")
+        assert summary["rom_rad"] is None and summary["rmse_rad"] is None and "when it ends" in summary["problem"]
+        assert summary["controller"] == "paper"
+        # Not a finished session: not in the progress, not cached.
+        assert sid not in [s["id"] for s in client.get("/api/patients/p-prog/progress").json()["sessions"]]
+        assert client.app.state.manager.store.get_summary(sid, "") is None
+    finally:
+        client.post("/api/stop")
+        wait_status(client, sid, ("stopped", "completed", "aborted"))
+        client.app.state.manager.wait_idle(15.0)

@@ -136,10 +136,12 @@ def summarize(store, row: dict, fallback_links: Links, current_id: str | None = 
     have_metrics = metrics is not None and _finite(metrics.get("rmse_hip_rad")) is not None
     links = session_links(meta, fallback_links)
     key = _file_key(folder)
-    logged = store.get_summary(session_id, key) if finished else None
-    if logged is None:
-        logged = _from_log(folder, meta, links, need_metrics=not have_metrics)
-        if finished:
+    if not finished:  # its log grows (up to hours): the numbers come when it ends
+        logged = {"log_problem": f"the session is {status}: its numbers come when it ends"}
+    else:
+        logged = store.get_summary(session_id, key)
+        if logged is None:
+            logged = _from_log(folder, meta, links, need_metrics=not have_metrics)
             store.put_summary(session_id, key, logged)
     if have_metrics:
         source = "meta"

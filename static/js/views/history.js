@@ -149,7 +149,7 @@ export async function mount(el, ctx) {
       info.textContent = `Sessions could not be loaded: ${error.message}`;
       return;
     }
-    const summaries = await Promise.all(list.items.map((item) => ctx.api.get(`/api/sessions/${item.id}/summary`)
+    const summaries = await Promise.all(list.items.map((item) => ctx.api.get(`/api/sessions/${item.id}/summary`, { timeoutMs: 60000 })
       .catch(() => null)));
     if (!alive) return;
     tbody.replaceChildren(...list.items.map((item, i) => row(item, summaries[i])));

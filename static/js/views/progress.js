@@ -21,7 +21,7 @@ export async function mount(el, ctx, params) {
   el.append(info);
   let data, patient;
   try {
-    [data, patient] = await Promise.all([ctx.api.get(`/api/patients/${id}/progress`), ctx.api.get(`/api/patients/${id}`)]);
+    [data, patient] = await Promise.all([ctx.api.get(`/api/patients/${id}/progress`, { timeoutMs: 120000 }), ctx.api.get(`/api/patients/${id}`)]);
   } catch (error) {
     info.textContent = error.status === 404 ? `No patient ${id}.` : `Progress could not be loaded: ${error.message}`;
     return () => unregister(ctx, PLOTS);

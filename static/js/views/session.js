@@ -99,7 +99,7 @@ export async function mount(el, ctx, params) {
 
   let session, summary;
   try {
-    [session, summary] = await Promise.all([ctx.api.get(`/api/sessions/${id}`), ctx.api.get(`/api/sessions/${id}/summary`)]);
+    [session, summary] = await Promise.all([ctx.api.get(`/api/sessions/${id}`), ctx.api.get(`/api/sessions/${id}/summary`, { timeoutMs: 60000 })]);
   } catch (error) {
     status.textContent = error.status === 404 ? `No session ${id}.` : `The session could not be loaded: ${error.message}`;
     figNote.textContent = "";
