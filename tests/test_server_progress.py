@@ -265,3 +265,37 @@ def test_a_running_session_has_its_settings_and_no_log_numbers_yet(setup):
         client.post("/api/stop")
         wait_status(client, sid, ("stopped", "completed", "aborted"))
         client.app.state.manager.wait_idle(15.0)
+
+
+@pytest.mark.parametrize("meta", [
+    {"trajectory": [1], "controller": "paper", "metrics": {"rmse_hip_rad": "a"}, "model": 5, "start_time": 7,
+     "periods": True, "request": None, "rate_hz": "fast"},
+    {"trajectory": {"kind": 3, "frequency_hz": -1, "period_s": float("inf")}, "controller": {"name": ["x"]},
+     "model": {"parameters": {"links": {"thigh_length_m": -1}}}, "metrics": {"rmse_hip_rad": None}},
+    [],
+])
+def test_a_meta_json_of_any_shape_gives_a_summary_never_a_500(setup, meta):
+    client, root, ids = setup
+    sid = "odd-meta-session"
+    shutil.copytree(root / ids[0], root / sid)
+    (root / sid / "meta.json").write_text(json.dumps(meta))
+    store = client.app.state.manager.store
+    store.add_session(dict(store.get_session(ids[0]), id=sid, status="completed"))
+    try:
+        r = client.get(f"/api/sessions/{sid}/summary")
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert client.get("/api/patients/p-prog/progress").status_code == 200
+        if not isinstance(meta, dict):  # the log reader refuses a meta.json that is not an object: said so
+            assert "not a JSON object" in body["problem"] and body["rmse_rad"] is None
+            r = client.get(f"/api/sessions/{sid}/ankle")
+            assert r.status_code == 404 and "not a JSON object" in r.json()["detail"]
+            return
+        # The log's numbers are there whatever meta.json says: from the log, with the server's links.
+        _, _, _, rmse, rom = expected(root, sid)
+        assert body["metrics_source"] == "log" and body["rmse_rad"]["hip"] == pytest.approx(rmse["hip"], rel=1e-6)
+        assert body["rom_rad"]["knee"] == pytest.approx(rom["knee"], abs=1e-12)
+        assert client.get(f"/api/sessions/{sid}/ankle").status_code == 200
+    finally:
+        shutil.rmtree(root / sid)
+        store.reindex()

@@ -41,6 +41,14 @@ def _finite(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _dict(value: Any) -> dict:
+    return value if isinstance(value, dict) else {}
+
+
+def _str(value: Any) -> str | None:
+    return value if isinstance(value, str) else None
+
+
 def session_links(meta: dict | None, fallback: Links) -> Links:
     """The link lengths the session ran with (meta.json ``model.parameters.links``), else ``fallback``."""
     try:
@@ -50,7 +58,7 @@ def session_links(meta: dict | None, fallback: Links) -> Links:
 
 
 def _trajectory_period_s(meta: dict | None) -> float | None:
-    traj = (meta or {}).get("trajectory") or {}
+    traj = _dict(_dict(meta).get("trajectory"))
     frequency = _finite(traj.get("frequency_hz"))
     period = _finite(traj.get("period_s")) or (1.0 / frequency if frequency else None)
     return period if period and period > 0 else None
@@ -109,9 +117,9 @@ def _from_log(folder: Path, meta: dict | None, links: Links, need_metrics: bool)
     if need_metrics and out["run_rows"] >= 4:
         from controller.control.metrics import DEFAULT_SETTLE_S, tracking_metrics
 
-        settle = _finite(((meta or {}).get("request") or {}).get("settle_s"))
+        settle = _finite(_dict(_dict(meta).get("request")).get("settle_s"))
         period = _trajectory_period_s(meta)
-        rate = _finite((meta or {}).get("rate_hz"))
+        rate = _finite(_dict(meta).get("rate_hz"))
         # As the session computes them (runtime/session.py): lags within half a cycle, the
         # reference path's shape from one cycle of samples.
         cycle = int(round(period * rate)) if period and rate and period * rate >= 4 else None
@@ -129,10 +137,10 @@ def summarize(store, row: dict, fallback_links: Links, current_id: str | None = 
     """The SessionSummary of one session of the index (``row``: its index row)."""
     session_id = row["id"]
     folder = store.session_dir(session_id)
-    meta = read_meta(folder)
+    meta = _dict(read_meta(folder))  # a meta.json of any shape: what is not as expected is missing
     status = row["status"] if row["status"] in STATUSES else "interrupted"
     finished = status in FINISHED and session_id != current_id
-    metrics = (meta or {}).get("metrics") if isinstance((meta or {}).get("metrics"), dict) else None
+    metrics = meta.get("metrics") if isinstance(meta.get("metrics"), dict) else None
     have_metrics = metrics is not None and _finite(metrics.get("rmse_hip_rad")) is not None
     links = session_links(meta, fallback_links)
     key = _file_key(folder)
@@ -149,32 +157,30 @@ def summarize(store, row: dict, fallback_links: Links, current_id: str | None = 
         metrics, source = logged["log_metrics"], "log"
     else:
         metrics, source = None, None
-    traj = (meta or {}).get("trajectory") or {}
-    ctrl = (meta or {}).get("controller") or {}
-    request = (meta or {}).get("request") or {}
+    traj, ctrl, request = (_dict(meta.get(k)) for k in ("trajectory", "controller", "request"))
     frequency = _finite(traj.get("frequency_hz"))
     period = _trajectory_period_s(meta)
     run_s = logged.get("run_s")
     m = metrics or {}
     return json_safe({
         "id": session_id, "status": status, "reason": row.get("reason"), "patient_id": row.get("patient_id"),
-        "started": (meta or {}).get("start_time") or row.get("created"),
-        "ended": (meta or {}).get("end_time") or row.get("ended_at"),
-        "trajectory_kind": traj.get("kind") or row.get("trajectory_kind"),
+        "started": _str(meta.get("start_time")) or row.get("created"),
+        "ended": _str(meta.get("end_time")) or row.get("ended_at"),
+        "trajectory_kind": _str(traj.get("kind")) or row.get("trajectory_kind"),
         "frequency_hz": frequency, "period_s": period,
         "hip_mean_rad": _finite(traj.get("hip_mean_rad")), "hip_amplitude_rad": _finite(traj.get("hip_amplitude_rad")),
         "knee_mean_rad": _finite(traj.get("knee_mean_rad")),
         "knee_amplitude_rad": _finite(traj.get("knee_amplitude_rad")),
-        "controller": ctrl.get("name") or row.get("controller"),
+        "controller": _str(ctrl.get("name")) or row.get("controller"),
         "base_force_n": _finite(ctrl.get("base_force_n")),
         "lag_compensation": request.get("lag_compensation") if isinstance(request.get("lag_compensation"), bool)
         else None,
-        "planned_duration_s": _finite((meta or {}).get("duration_s")),
+        "planned_duration_s": _finite(meta.get("duration_s")),
         "session_time_s": logged.get("session_time_s"), "run_s": run_s,
-        "periods": (meta or {}).get("periods") if isinstance((meta or {}).get("periods"), int)
+        "periods": meta["periods"] if isinstance(meta.get("periods"), int) and not isinstance(meta["periods"], bool)
         else logged.get("log_rows"),
         "cycles": run_s / period if run_s is not None and period else None,
-        "rate_hz": _finite((meta or {}).get("rate_hz")),
+        "rate_hz": _finite(meta.get("rate_hz")),
         "rmse_rad": {j: _finite(m.get(f"rmse_{j}_rad")) for j in JOINTS} if metrics else None,
         "max_error_rad": {j: _finite(m.get(f"max_error_{j}_rad")) for j in JOINTS} if metrics else None,
         "delay_s": {j: _finite(m.get(f"delay_{j}_s")) for j in JOINTS} if metrics else None,
