@@ -296,7 +296,8 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
              tags=["history"], summary="Measured and reference ankle paths of a session's log")
     def session_ankle(session_id: SessionId,
                       max_points: Annotated[int, Query(ge=2, le=20000, description="rows returned at most")] = 2000,
-                      phase: Annotated[Literal["run", "all"], Query(description="the run phase, or every row")] = "run"):
+                      phase: Annotated[Literal["run", "all"],
+                                       Query(description="the run phase, or every row")] = "run"):
         from .progress import LogUnreadable, ankle_paths
 
         mgr = manager()

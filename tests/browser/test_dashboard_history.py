@@ -23,9 +23,12 @@ from tests.browser.conftest import shot
 
 PATIENT = "p-hist"
 DEG = 180.0 / math.pi
-REQUIRED = ["time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad"] + [
-    f"p_cmd_{m}_mpa" for m in ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor", "bi_flexor", "bi_extensor")]
+MUSCLES = ("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor", "bi_flexor", "bi_extensor")
+REQUIRED = ["time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad"] + [f"p_cmd_{m}_mpa" for m in MUSCLES]
 SETTLE_S = 1.0
+
+
+ANKLE_DATA = "window.airgait.plots.session_ankle.data.map(a => a && a.map(b => Array.from(b)))"
 
 
 def parse_log(text: str) -> dict:
@@ -133,7 +136,8 @@ def test_history_lists_the_sessions_with_status_metrics_and_a_working_log_link(s
     for r in rows:
         s = next(i for i in items if i["id"] == r["id"])
         assert r["status"] == s["status"]
-        assert s["status"] in r["statusText"] and any(sym in r["statusText"] for sym in "✔■✖⚠")  # not colour alone
+        # Not colour alone: the word and a symbol.
+        assert s["status"] in r["statusText"] and any(sym in r["statusText"] for sym in "✔■✖⚠")
         for joint in ("hip", "knee"):
             shown = float(r["cells"][f"rms_{joint}_deg"]["value"])
             assert shown == pytest.approx(log_rmse_deg(s["log"], joint), rel=1e-5)
@@ -216,13 +220,13 @@ def test_session_page_figures_are_the_log(signed_in, sessions):
     p = series(page, "session_pressure")
     assert len(p) == 7
     idx = rows_of(log["time_s"], p[0])
-    for k, m in enumerate(("hip_flexor", "hip_extensor", "knee_flexor", "knee_extensor", "bi_flexor", "bi_extensor")):
+    for k, m in enumerate(MUSCLES):
         np.testing.assert_allclose(p[k + 1], log[f"p_cmd_{m}_mpa"][idx], atol=1e-12)
         assert all(0.0 <= v <= 0.5 + 1e-12 for v in p[k + 1])  # the safety layer's range
     # The ankle path: the double pendulum of the logged angles; length as over every run row.
     links = s["meta"]["model"]["parameters"]["links"]
     l1, l2 = links["thigh_length_m"], links["shank_length_m"]
-    _, (mx, my), (rx, ry) = page.evaluate("window.airgait.plots.session_ankle.data.map(a => a && a.map(b => Array.from(b)))")
+    _, (mx, my), (rx, ry) = page.evaluate(ANKLE_DATA)
     run = run_mask(log)
     th1, th2 = log["hip_rad"][run], log["knee_rad"][run]
     x, y = l1 * np.cos(th1) + l2 * np.cos(th1 + th2), -l1 * np.sin(th1) - l2 * np.sin(th1 + th2)
@@ -384,9 +388,11 @@ def test_history_pages_through_many_sessions_rebuilt_from_the_folders(page, dash
         assert page.is_disabled("#history-next") and page.is_enabled("#history-prev")
         assert seen == list(reversed(ids))  # newest first, none twice, none missed
         # Every copy has the original's numbers (the summary of each read from its own files).
-        shown = page.eval_on_selector_all("#history-table td[data-col='rms_hip_deg']", "tds => tds.map(t => t.dataset.value)")
+        shown = page.eval_on_selector_all("#history-table td[data-col='rms_hip_deg']",
+                                          "tds => tds.map(t => t.dataset.value)")
         assert len(shown) == 5
-        assert [float(v) for v in shown] == pytest.approx([log_rmse_deg(sessions["items"][0]["log"], "hip")] * 5, rel=1e-5)
+        want = log_rmse_deg(sessions["items"][0]["log"], "hip")
+        assert [float(v) for v in shown] == pytest.approx([want] * 5, rel=1e-5)
         page.click("#history-prev")
         page.wait_for_function("document.querySelector('#history-info').innerText.startsWith('Sessions 21–40 of 45')")
         _check_long_session_page(page, long_id, long_log, json.loads((src / "meta.json").read_text()))
@@ -437,7 +443,7 @@ def _check_long_session_page(page, sid, log, meta):
         np.testing.assert_allclose(ref, conv(log[f"{joint}_ref_rad"][idx]), atol=1e-9)
         full = conv(log[f"{joint}_rad"])
         assert max(meas) == pytest.approx(full.max(), abs=1e-9) and min(meas) == pytest.approx(full.min(), abs=1e-9)
-    _, (mx, my), _ = page.evaluate("window.airgait.plots.session_ankle.data.map(a => a && a.map(b => Array.from(b)))")
+    _, (mx, my), _ = page.evaluate(ANKLE_DATA)
     links = meta["model"]["parameters"]["links"]
     l1, l2 = links["thigh_length_m"], links["shank_length_m"]
     th1, th2 = log["hip_rad"], log["knee_rad"]
