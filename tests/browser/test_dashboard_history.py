@@ -149,6 +149,11 @@ def test_history_lists_the_sessions_with_status_metrics_and_a_working_log_link(s
         assert r["log"] == f"/api/sessions/{s['id']}/log.csv" and r["meta"] == f"/api/sessions/{s['id']}/meta.json"
     assert "Sessions 1–3 of 3" in page.inner_text("#history-info")
     no_placeholders(page)
+    # Every control has a name a screen reader says (its label, text or aria-label).
+    unnamed = page.evaluate("""[...document.querySelectorAll('main select, main button, main input, main a')]
+        .filter(e => !((e.labels && e.labels.length && e.labels[0].innerText.trim()) || e.innerText.trim()
+                       || e.getAttribute('aria-label'))).map(e => e.outerHTML)""")
+    assert unnamed == []
     shot(page, "history")
 
     # The log, downloaded through the page's own link (the browser's cookie, no token).
