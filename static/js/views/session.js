@@ -6,6 +6,7 @@ import { DEG, fmt, hipFlexionDeg, kneeFlexionDeg } from "../units.js";
 import { parseLog } from "../csv.js";
 import { angleFigures, ankleFigure, linkStyles, pressureFigure, register, unregister } from "../figures.js";
 import { viewerFrame } from "../viewer.js";
+import { diagnosisPanel } from "../diagnosis.js";
 import { FINISHED, controllerText, downloads, h, romDeg, romText, statusBadge, trajectoryText, when } from "./history.js";
 
 // A log larger than this is not parsed in the page (about 250 bytes a row): download it instead.
@@ -112,6 +113,8 @@ export async function mount(el, ctx, params) {
     " · ", h("a", { href: "#/history", text: "History" })].filter((c) => c !== null));
   tables.append(settingsTable(summary, session), metricsTable(summary));
   if (summary.problem) tables.append(h("p", { class: "note", id: "summary-problem", text: summary.problem }));
+  const diagnosis = diagnosisPanel(ctx, session);
+  tables.insertAdjacentElement("afterend", diagnosis);
   const ankleBox = h("div", { id: "ankle-box" });
   side.append(ankleBox, await viewerPanel(ctx, id));
 
@@ -151,5 +154,5 @@ export async function mount(el, ctx, params) {
     figNote.textContent = `The figures could not be drawn: ${error.message}`;
     el.dataset.figures = "none";
   }
-  return () => unregister(ctx, PLOTS);
+  return () => { diagnosis.dispose(); unregister(ctx, PLOTS); };
 }
