@@ -1,7 +1,7 @@
 """``airgait emulator``: the rig's I/O module emulated, on UDP, in real time (docs/protocol.md).
 
     airgait emulator [--host 127.0.0.1] [--port P] [--params FILE] [--device-params FILE]
-                     [--effects ...] [--seed N] [--record FILE] [--loss F] [--fault ...] [--start HIP KNEE] [--realtime] [--duration S]
+                     [--effects ...] [--seed N] [--record FILE] [--events FILE] [--loss F] [--fault ...] [--start HIP KNEE] [--realtime] [--duration S]
 
 It prints the address it bound (``--port 0``: a free port) and runs until Ctrl-C, SIGTERM or
 ``--duration``; then a one-line summary.
@@ -69,9 +69,11 @@ def cmd_emulator(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from None
     try:
         emu = Emulator(params, dp, effects, seed=args.seed, host=args.host, port=args.port, record=args.record,
-                       loss=args.loss, faults=faults,
+                       events=args.events, loss=args.loss, faults=faults,
                        initial_state=(*args.start, 0.0, 0.0) if args.start else None)
     except OSError as error:
+        if error.filename:
+            raise CliError(f"cannot write {error.filename}: {error.strerror or error}") from None
         raise CliError(f"cannot bind {args.host}:{args.port}: {error.strerror or error}") from None
     extras = [e.spec() for e in effects] + [f"fault {f.spec()}" for f in faults]
     if args.realtime:
@@ -110,6 +112,9 @@ def register(sub, with_params) -> None:
     p.add_argument("--effects", nargs="+", metavar="EFFECT", help="how the rig differs from the model, cause[:where]=value")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", metavar="FILE", help="write the true state, one row per 1 ms cycle, to this CSV")
+    p.add_argument("--events", metavar="FILE",
+                   help="append its events (reset, vent, watchdog) to this JSON-lines file as they happen, "
+                        "stamped on the computer's monotonic clock")
     p.add_argument("--loss", type=_fraction, default=0.0, help="drop this fraction of datagrams, both ways")
     p.add_argument("--fault", nargs="+", metavar="FAULT",
                    help="faults to play, kind[:joint]@seconds after the first reset: stuck:hip@1.5, "

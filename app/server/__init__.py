@@ -29,7 +29,8 @@ from pydantic import BaseModel
 from controller import __version__
 
 from .manager import ApiError, SessionManager, _field_loc
-from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, HealthOut, LiveMessage, OrthosisOut, PatientCreate,
+from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, DeviceOut, HealthOut, LiveMessage, OrthosisOut,
+                     PatientCreate,
                      PatientOut, PatientPatch, PatientSettings, PreviewOut, RecordingOut, SessionList, SessionOut,
                      SessionRequest, StopOut)
 from .security import COOKIE_NAME, LOOPBACK_NAMES, Guard, cookie_value
@@ -163,6 +164,18 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
             "defaults": {**PAPER_SINE_RAD, "frequency_hz": DEFAULT_FREQUENCY_HZ, "duration_s": 60.0,
                          "controller": "paper", "transition_s": 0.5},
         }
+
+    probe_lock = asyncio.Lock()
+
+    @app.get("/api/device", response_model=DeviceOut, responses=GUARDED, tags=["system"],
+             summary="The device: kind, address; its link in a session, whether it answers between sessions")
+    async def get_device():
+        mgr = manager()
+        if mgr.device == "hardware" and mgr.current is None and mgr.probe_due():
+            async with probe_lock:  # one status query at a time, off the event loop; reused for 1 s
+                if mgr.current is None and mgr.probe_due():
+                    await asyncio.to_thread(mgr.probe)
+        return mgr.device_out()
 
     # ------------------------------------------------------------------------- sessions
     @app.post("/api/trajectories/preview", response_model=PreviewOut, responses=GUARDED, tags=["sessions"])
@@ -431,4 +444,5 @@ def _live_message(rec: dict | None, kind: str, status: str) -> dict:
         "knee_rad": rec.get("knee_rad", 0.0),
         "pressure_mpa": [rec.get(f"p_{m}_mpa", 0.0) for m in MUSCLE_NAMES],
         "lateness_s": rec.get("lateness_s", 0.0), "periods": int(rec.get("periods", 0)),
+        "link": rec.get("link"),
     })

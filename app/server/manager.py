@@ -36,6 +36,15 @@ class SessionManager:
         self.params_file = params_file
         self.device = device
         self.device_options = dict(device_options or {})  # hardware: address, device parameter file
+        self.device_address: str | None = None
+        if device == "hardware":
+            from controller.devices.device_params import load_device_params, parse_address
+
+            address = self.device_options.get("address") or load_device_params(
+                self.device_options.get("device_params")).link.address
+            host, port = parse_address(address)
+            self.device_address = f"{host}:{port}"
+        self._probe: tuple[float, dict] | None = None  # (monotonic, probe_device's answer)
         self.eager_loop = eager_loop
         self._lock = threading.RLock()
         self._loop = None
@@ -320,6 +329,52 @@ class SessionManager:
         record["session_id"] = self._ids.get(int(record["session_no"]))
         return record
 
+    PROBE_REUSE_S = 1.0  # a status query's answer serves this long (many clients poll)
+    PROBE_TIMEOUT_S = 0.1
+
+    def probe_due(self) -> bool:
+        return self._probe is None or time.monotonic() - self._probe[0] >= self.PROBE_REUSE_S
+
+    def probe(self) -> dict:
+        """Ask the rig whether it answers (a status query; blocks up to PROBE_TIMEOUT_S: call it off
+        the event loop). Nothing is sent while a session runs (its link says it all)."""
+        from controller.devices.hardware import probe_device
+
+        answer = probe_device(self.device_address, self.PROBE_TIMEOUT_S)
+        self._probe = (time.monotonic(), answer)
+        return answer
+
+    def device_out(self) -> dict:
+        """GET /api/device: the device, its live link in a session, the last probe between sessions."""
+        cur = self.current
+        rec = self.live()
+        link = rec.get("link") if rec is not None else None
+        running = cur is not None and rec is not None and rec.get("session_id") == cur["id"]
+        out = {"kind": self.device, "address": self.device_address,
+               "device_params": (self.device_options.get("device_params") or "built-in device defaults")
+               if self.device == "hardware" else None,
+               "protocol_version": None, "session_id": cur["id"] if cur is not None else None,
+               "reachable": None, "link": link, "probe": None}
+        if self.device != "hardware":
+            out["detail"] = "the simulator (in real time, in the loop process): no link"
+            return json_safe(out)
+        from controller.interface.protocol import PROTOCOL_VERSION
+
+        out["protocol_version"] = PROTOCOL_VERSION
+        if cur is not None:
+            out["reachable"] = bool(link and link["connected"]) if running else None
+            out["detail"] = (f"session {cur['id']} runs on it: link "
+                             f"{'connected' if out['reachable'] else 'not connected (yet)'}")
+            return json_safe(out)
+        if self._probe is not None:
+            at, answer = self._probe
+            out["probe"] = dict(answer, age_s=max(0.0, time.monotonic() - at))
+            out["reachable"] = bool(answer["answered"])
+            out["detail"] = f"between sessions: {answer['detail']}"
+        else:
+            out["detail"] = "between sessions: not asked yet"
+        return json_safe(out)
+
     def session_out(self, session_id: str, row: dict | None = None, detail: bool = True) -> dict:
         """A session for the client; ``detail``: with metrics and timing from meta.json."""
         row = row or self.store.get_session(session_id)
@@ -333,7 +388,7 @@ class SessionManager:
             rec = self.live()
             if rec is not None and rec["session_id"] == session_id:
                 live = {k: rec[k] for k in ("time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad",
-                                            "lateness_s", "periods", "phase")}
+                                            "lateness_s", "periods", "phase", "link")}
         base = f"/api/sessions/{session_id}"
         out["links"] = {"self": base, "log": f"{base}/log.csv", "meta": f"{base}/meta.json", "stop": f"{base}/stop"}
         out["live"] = json_safe(live)

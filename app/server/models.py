@@ -67,6 +67,36 @@ class Links(BaseModel):
     stop: str
 
 
+class LinkOut(BaseModel):
+    """The link to the rig (hardware device): what the dashboard shows. Null on the simulator."""
+
+    connected: bool = Field(description="valid states arrive within the host's 50 ms limit (false once the "
+                                        "session's link is closed, lost or stopped)")
+    rtt_ms: float | None = Field(description="round trip, median of the latest ~200 echoed commands [ms]")
+    rtt_p99_ms: float | None = Field(description="round trip, 99th percentile of the same [ms]")
+    state_loss: float = Field(ge=0.0, le=1.0, description="fraction of the device's states lost, since the "
+                                                          "session opened the link")
+    command_loss: float | None = Field(ge=0.0, le=1.0, description="fraction of the commands the device did not "
+                                                                    "get (its count against our sequence)")
+    state_age_ms: float | None = Field(description="age of the latest valid state when sampled [ms]")
+
+
+class SessionLive(BaseModel):
+    """The latest state of a running session (the shared-memory record)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    time_s: float | None = None
+    hip_ref_rad: float | None = None
+    knee_ref_rad: float | None = None
+    hip_rad: float | None = None
+    knee_rad: float | None = None
+    lateness_s: float | None = None
+    periods: float | None = None
+    phase: str | None = None
+    link: LinkOut | None = Field(default=None, description="the rig's link; null on the simulator")
+
+
 class SessionOut(BaseModel):
     id: str
     status: Status
@@ -80,7 +110,7 @@ class SessionOut(BaseModel):
     links: Links
     metrics: dict[str, Any] | None = Field(default=None, description="tracking metrics, when done")
     timing: dict[str, Any] | None = Field(default=None, description="loop timing statistics")
-    live: dict[str, Any] | None = Field(default=None, description="latest state, while it runs")
+    live: SessionLive | None = Field(default=None, description="latest state, while it runs")
 
 
 class SessionList(BaseModel):
@@ -180,6 +210,36 @@ class OrthosisOut(BaseModel):
     defaults: dict[str, Any]
 
 
+class ProbeOut(BaseModel):
+    """A status query to the rig (docs/protocol.md, FLAG_QUERY): answered or not, and what it says."""
+
+    answered: bool
+    rtt_ms: float | None = Field(description="the query's round trip [ms]")
+    session: int | None = Field(description="the command session the device serves (0: none since power-up)")
+    vented: bool | None = Field(description="a vent is latched (it stays until a session's reset)")
+    status: list[str] = Field(description="status bits: vented, watchdog, vent_requested, power_up, ...")
+    faults: list[str] = Field(description="fault bits the device reports")
+    detail: str | None = Field(description="one line: answers, or why not")
+    age_s: float = Field(ge=0.0, description="how long ago the query was made (probes are reused for 1 s)")
+
+
+class DeviceOut(BaseModel):
+    """The server's device: kind, address, and whether it answers."""
+
+    kind: Literal["simulator", "hardware"]
+    address: str | None = Field(description="hardware: the rig's (or emulator's) UDP address")
+    device_params: str | None = Field(description="hardware: the device parameter file")
+    protocol_version: int | None = None
+    session_id: str | None = Field(description="the session running on it, if any")
+    reachable: bool | None = Field(description="hardware: in a session, its link is connected; between "
+                                               "sessions, the device answered a status query; null on the "
+                                               "simulator")
+    link: LinkOut | None = Field(description="in a session, its live link; between sessions, the link as the "
+                                             "last session left it; null on the simulator or before any session")
+    probe: ProbeOut | None = Field(description="between sessions (hardware): the status query's answer")
+    detail: str
+
+
 class HealthOut(BaseModel):
     status: Literal["ok"]
     version: str
@@ -202,3 +262,5 @@ class LiveMessage(BaseModel):
     pressure_mpa: list[float] = Field(description="the six commanded pressures, in muscle order")
     lateness_s: float = Field(description="this period's lateness (observed)")
     periods: int
+    link: LinkOut | None = Field(description="the rig's link (hardware), refreshed at 10 Hz; in an idle message, "
+                                             "the link as the last session left it; null on the simulator")

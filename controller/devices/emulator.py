@@ -19,12 +19,16 @@ MPa, offset, quantization) and back; an angle becomes a potentiometer voltage, i
 the ADC and converted back. Injected faults (``EmulatorFault``: a stuck or out-of-range sensor,
 silence, a supply fault) and random datagram loss let tests play a misbehaving rig. It can record
 its true state, one row per cycle, to a CSV file (``time_s`` on its own clock, ``monotonic_s`` on
-the computer's ``time.monotonic()``, which other processes share).
+the computer's ``time.monotonic()``, which other processes share), and its events (resets, vents,
+watchdog trips) as they happen to a JSON-lines file (``events=``, ``--events FILE``), stamped on
+the same clock: what a test times a stop against. A status query (FLAG_QUERY) is answered with
+one state to its sender and changes nothing.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 import random
 import socket
@@ -93,6 +97,7 @@ class EmulatorStats:
     resets: int = 0
     watchdog_trips: int = 0
     vent_requests: int = 0
+    queries: int = 0  # status queries answered
     max_setpoint_mpa: float = 0.0  # the highest set-point the regulators were ever given
     max_cycle_s: float = 0.0  # the longest gap between two cycles (real-time jitter)
 
@@ -115,6 +120,7 @@ class Emulator:
         loss: float = 0.0,
         faults: Sequence[EmulatorFault] = (),
         initial_state: Sequence[float] | None = None,
+        events: str | Path | None = None,
     ) -> None:
         self.dp = device_params if device_params is not None else load_device_params()
         if not 0.0 <= loss < 1.0:
@@ -154,6 +160,7 @@ class Emulator:
         self.silenced = False
         self._stuck: dict[str, float] = {}
         self._record_path = Path(record) if record is not None else None
+        self._events_file = Path(events).open("a", encoding="utf-8") if events is not None else None
         self._record_file = None
         self._writer = None
         self._stop = threading.Event()
@@ -191,6 +198,18 @@ class Emulator:
         if self._record_file is not None:
             self._record_file.close()
             self._record_file = None
+        if self._events_file is not None:
+            self._events_file.close()
+            self._events_file = None
+
+    def _event(self, now: float, what: str) -> None:
+        """An event: kept (``events``) and, with ``events=``, written and flushed at once (a line
+        of JSON: the shared monotonic clock, this device's clock, the event, the session)."""
+        self.events.append((now, what))
+        if self._events_file is not None:
+            self._events_file.write(json.dumps({"monotonic_s": round(now + self._t0, 6), "time_s": round(now, 6),
+                                                "event": what, "session": self.session}) + "\n")
+            self._events_file.flush()
 
     # ------------------------------------------------------------------ the cycle
     def run(self, duration_s: float | None = None) -> None:
@@ -273,6 +292,11 @@ class Emulator:
             cmd = proto.decode_command(data)
         except proto.ProtocolError as error:
             return error.check
+        if cmd.query:  # not a command: one state back to whoever asks; nothing else changes
+            self.stats.queries += 1
+            if not self.silenced:
+                self._send_state(now, to=addr)
+            return None
         if any(p > self.limit_mpa + 1e-6 for p in cmd.pressure_mpa):
             return "above_limit"
         if cmd.reset:
@@ -285,7 +309,7 @@ class Emulator:
             self.session, self.last_seq, self.host_addr = cmd.session, cmd.seq, addr
             self.latched, self.latch_status = False, 0
             self.stats.resets += 1
-            self.events.append((now, "reset"))
+            self._event(now, "reset")
             if self.session_start_s is None:
                 self.session_start_s = now
         else:
@@ -302,7 +326,7 @@ class Emulator:
         self.echo_seq, self.echo_at_s = cmd.seq, now
         if cmd.vent:
             if not self.latched:
-                self.events.append((now, "vent"))
+                self._event(now, "vent")
             self.stats.vent_requests += 1
             self._latch(proto.STATUS_VENT_REQUESTED)
         elif not self.latched:
@@ -326,7 +350,7 @@ class Emulator:
         if now - self.last_valid_s >= self.timeout_s - WATCHDOG_MARGIN_S:
             self._latch(proto.STATUS_WATCHDOG)
             self.stats.watchdog_trips += 1
-            self.events.append((now, "watchdog"))
+            self._event(now, "watchdog")
 
     def _play_faults(self, now: float) -> None:
         if self.session_start_s is None:
@@ -366,12 +390,15 @@ class Emulator:
             faults |= proto.FAULT_SUPPLY
         return out[0], out[1], faults
 
-    def _send_state(self, now: float) -> None:
-        if self.host_addr is None or self.silenced:
+    def _send_state(self, now: float, to=None) -> None:
+        """A state to the host, every state period; ``to``: the answer to a query (its sender; the
+        sequence number is the last one sent, not a new one: the host sees no gap)."""
+        if (self.host_addr is None and to is None) or self.silenced:
             return
         hip, knee, faults = self._sense()
         status = self.latch_status | (proto.STATUS_VENTED if self.latched else 0)
-        self.state_seq = (self.state_seq + 1) % proto.SEQ_MODULUS
+        if to is None:
+            self.state_seq = (self.state_seq + 1) % proto.SEQ_MODULUS
         st = proto.State(
             seq=self.state_seq, session=self.session, time_us=int(now * 1e6), echo_seq=self.echo_seq,
             echo_hold_us=int((now - self.echo_at_s) * 1e6) if self.echo_seq else 0,
@@ -379,12 +406,12 @@ class Emulator:
             hip_rad=hip, knee_rad=knee,
             pressure_mpa=tuple(self.plant.state.pressure_mpa) if self.dp.regulators.measures_pressure else None,
         )
-        if self.loss and self._rng.random() < self.loss:
+        if to is None and self.loss and self._rng.random() < self.loss:
             self.stats.dropped_out += 1
             return
         try:
-            self.sock.sendto(proto.encode_state(st), self.host_addr)
-            self.stats.states_sent += 1
+            self.sock.sendto(proto.encode_state(st), to or self.host_addr)
+            self.stats.states_sent += 0 if to else 1
         except OSError:
             pass
 

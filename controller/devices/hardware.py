@@ -45,6 +45,7 @@ from controller.model.params import OrthosisParams
 KEEPALIVE_S = 0.01  # zero set-points this often between open and the first command
 VENT_REPEATS = 3  # a vent goes out this many times (datagrams get lost)
 RTT_WINDOW = 2000  # round trips kept for the quantiles
+LIVE_RTT_WINDOW = 200  # the latest round trips, for the live display (about a second at 200 Hz)
 SEND_RING = 4096  # send times kept for matching echoes
 
 
@@ -106,6 +107,7 @@ class HardwareDevice(Device):
         self.send_errors = 0
         self.refused_after_stop = 0
         self._rtt: deque = deque(maxlen=RTT_WINDOW)
+        self._rtt_recent: deque = deque(maxlen=LIVE_RTT_WINDOW)
         self._last_echo = 0
         self._stuck: list[list | None] = [None, None]  # [value, since, min6, max6]
         self._last_cmd: tuple[float, ...] = (0.0,) * 6
@@ -323,6 +325,7 @@ class HardwareDevice(Device):
                 rtt = now - sent - st.echo_hold_us * 1e-6
                 if rtt >= 0.0:
                     self._rtt.append(rtt)
+                    self._rtt_recent.append(rtt)
         self._latest = (st, now)
 
     def _check_stuck(self, j: int, name: str, value: float, now: float) -> None:
@@ -344,6 +347,29 @@ class HardwareDevice(Device):
         """When the latest valid state arrived (time.monotonic()), None before the first."""
         latest = self._latest
         return latest[1] if latest else None
+
+    def link_summary(self) -> dict:
+        """What the dashboard shows, cheap and lock-free (the loop thread calls it ~10 times a
+        second): connected, the round trip's p50/p99 over the latest LIVE_RTT_WINDOW echoes [ms],
+        loss both ways since open (fractions), the latest state's age [ms]."""
+        latest = self._latest
+        now = time.monotonic()
+        recent = sorted(self._rtt_recent)  # a copy made under the GIL; at most LIVE_RTT_WINDOW
+        n = len(recent)
+        st = latest[0] if latest else None
+        total = self.states_received + self.states_lost
+        cmd_loss = None
+        if st is not None and st.echo_seq:
+            cmd_loss = max(0.0, 1.0 - st.commands_received / st.echo_seq)
+        return {
+            "connected": bool(self._acked and self._fault is None and not self._stopped and latest is not None
+                              and now - latest[1] <= self.state_timeout_s),
+            "rtt_ms": recent[n // 2] * 1000 if n else None,
+            "rtt_p99_ms": recent[min(n - 1, int(0.99 * n))] * 1000 if n else None,
+            "state_loss": self.states_lost / total if total else 0.0,
+            "command_loss": cmd_loss,
+            "state_age_ms": (now - latest[1]) * 1000 if latest else None,
+        }
 
     def link_state(self) -> dict:
         """Round-trip time, loss both ways, bad datagrams, device status: for a server to poll."""
@@ -397,3 +423,48 @@ class HardwareDevice(Device):
             "pressure_limit_mpa": self.limit_mpa,
             "link": self.link_state(),
         }
+
+
+def probe_device(address: str | tuple[str, int], timeout_s: float = 0.1) -> dict:
+    """Whether a device answers at ``address``, without disturbing it: one status query
+    (FLAG_QUERY, docs/protocol.md), which the device answers with one state and which changes
+    nothing (no reset, no host, no watchdog feed), so it is safe while another host runs a
+    session. Blocks up to ``timeout_s``: call it off an event loop. Returns ``answered``, the
+    round trip, and what the device says (the session it serves, vented, status and fault names),
+    or why not (``detail``)."""
+    host, port = parse_address(address) if isinstance(address, str) else address
+    out: dict = {"address": f"{host}:{port}", "answered": False, "rtt_ms": None, "session": None, "vented": None,
+                 "status": [], "faults": [], "detail": None}
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.connect((host, port))
+        sent = time.monotonic()
+        sock.send(proto.encode_command(proto.Command(1, 0, int(sent * 1e6), (0.0,) * 6, query=True)))
+        deadline = sent + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                out["detail"] = f"no answer from {host}:{port} within {timeout_s * 1000:.0f} ms"
+                return out
+            sock.settimeout(left)
+            try:
+                data = sock.recv(2048)
+            except socket.timeout:
+                continue
+            try:
+                st = proto.decode_state(data)
+            except proto.ProtocolError as error:
+                out["detail"] = f"an invalid datagram ({error.check}): {error}"
+                continue
+            out.update(answered=True, rtt_ms=(time.monotonic() - sent) * 1000, session=st.session,
+                       vented=st.vented, status=proto.status_names(st.status), faults=proto.fault_names(st.faults),
+                       detail="answers" + (" (vented until a reset)" if st.vented else ""))
+            return out
+    except ConnectionRefusedError:
+        out["detail"] = f"nothing listens at {host}:{port} (port unreachable)"
+        return out
+    except OSError as error:
+        out["detail"] = f"cannot reach {host}:{port}: {error.strerror or error}"
+        return out
+    finally:
+        sock.close()

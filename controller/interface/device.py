@@ -175,5 +175,16 @@ class Device(ABC):
         """What the angle sensors can read, per joint (None: any finite number)."""
         return None
 
+    def link_summary(self) -> dict | None:
+        """The link to the device, for a live display: None for a device without one (a simulator).
+        A device with a link returns LINK_SUMMARY_KEYS (connected, round trip p50/p99 [ms], state
+        and command loss fractions, age of the latest state [ms]); it must be cheap and never
+        block: the loop thread calls it a few times a second."""
+        return None
+
     def describe(self) -> dict:
         return {"kind": self.kind, "realtime": self.realtime, "clock": self.clock}
+
+
+LINK_SUMMARY_KEYS: tuple[str, ...] = ("connected", "rtt_ms", "rtt_p99_ms", "state_loss", "command_loss",
+                                      "state_age_ms")

@@ -28,7 +28,8 @@ SEQ_MODULUS = 1 << 32
 # Command flags.
 FLAG_VENT = 0x0001  # vent all six regulators now, and stay vented until a reset
 FLAG_RESET = 0x0002  # clear a latched vent (watchdog or vent flag); starts a new command session
-COMMAND_FLAGS = FLAG_VENT | FLAG_RESET
+FLAG_QUERY = 0x0004  # a status query: answered with one state to its sender, changes nothing (alone, zeros)
+COMMAND_FLAGS = FLAG_VENT | FLAG_RESET | FLAG_QUERY
 
 # State status bits.
 STATUS_VENTED = 0x0001  # every regulator is commanded to zero by a latched vent
@@ -72,6 +73,7 @@ class Command(NamedTuple):
     pressure_mpa: tuple[float, ...]  # six regulator set-points (MUSCLE_NAMES order)
     vent: bool = False
     reset: bool = False
+    query: bool = False  # a status query (FLAG_QUERY): not a command; valid only alone, with zero set-points
 
 
 class State(NamedTuple):
@@ -120,12 +122,14 @@ def _u32(name: str, value: int) -> int:
 
 def encode_command(cmd: Command) -> bytes:
     """Pack a command. Set-points must be six finite numbers >= 0 (the host clamps before)."""
+    if cmd.query and (cmd.vent or cmd.reset or any(cmd.pressure_mpa)):
+        raise ValueError("a query goes alone (no vent, no reset) with zero set-points")
     p = tuple(float(x) for x in cmd.pressure_mpa)
     if len(p) != N_SETPOINTS:
         raise ValueError(f"a command holds {N_SETPOINTS} set-points, got {len(p)}")
     if not all(math.isfinite(x) and x >= 0.0 for x in p):
         raise ValueError(f"set-points must be finite and >= 0 MPa, got {p}")
-    flags = (FLAG_VENT if cmd.vent else 0) | (FLAG_RESET if cmd.reset else 0)
+    flags = (FLAG_VENT if cmd.vent else 0) | (FLAG_RESET if cmd.reset else 0) | (FLAG_QUERY if cmd.query else 0)
     body = _COMMAND.pack(MAGIC, PROTOCOL_VERSION, KIND_COMMAND, _u32("seq", cmd.seq), _u32("session", cmd.session),
                          int(cmd.time_us) & 0xFFFFFFFFFFFFFFFF, flags, 0, *p)
     return body + _crc(body)
@@ -139,7 +143,11 @@ def decode_command(data: bytes) -> Command:
         raise ProtocolError("value", f"unknown command flags 0x{flags:04x} / reserved 0x{reserved:04x}")
     if not all(math.isfinite(x) and x >= 0.0 for x in p):
         raise ProtocolError("value", f"set-points must be finite and >= 0 MPa, got {tuple(p)}")
-    return Command(seq, session, time_us, tuple(p), bool(flags & FLAG_VENT), bool(flags & FLAG_RESET))
+    if flags & FLAG_QUERY and (flags != FLAG_QUERY or any(p)):
+        raise ProtocolError("value", f"a query (flag 0x{FLAG_QUERY:04x}) goes alone, with zero set-points "
+                                     f"(flags 0x{flags:04x})")
+    return Command(seq, session, time_us, tuple(p), bool(flags & FLAG_VENT), bool(flags & FLAG_RESET),
+                   bool(flags & FLAG_QUERY))
 
 
 def encode_state(st: State) -> bytes:
@@ -180,6 +188,14 @@ def seq_newer(a: int, b: int) -> bool:
 def seq_gap(a: int, b: int) -> int:
     """How many sequence numbers lie strictly between ``b`` and a newer ``a`` (lost datagrams)."""
     return ((a - b) % SEQ_MODULUS) - 1
+
+
+STATUS_NAMES = {STATUS_VENTED: "vented", STATUS_WATCHDOG: "watchdog", STATUS_VENT_REQUESTED: "vent_requested",
+                STATUS_POWER_UP: "power_up", STATUS_PRESSURE_MEASURED: "pressure_measured"}
+
+
+def status_names(status: int) -> list[str]:
+    return [name for bit, name in STATUS_NAMES.items() if status & bit]
 
 
 def fault_names(faults: int) -> list[str]:

@@ -41,6 +41,9 @@ LIVE_FIELDS: tuple[str, ...] = (
     "p_hip_flexor_mpa", "p_hip_extensor_mpa", "p_knee_flexor_mpa", "p_knee_extensor_mpa",
     "p_bi_flexor_mpa", "p_bi_extensor_mpa", "lateness_s", "phase_code", "periods",
     "vented_monotonic_s", "stop_seen_monotonic_s",
+    # the device's link (hardware), refreshed by the loop thread at LINK_REFRESH_HZ: link_code is
+    # LINK_CODES' index; the numbers are NaN when unknown (and on the simulator, which has none)
+    "link_code", "link_rtt_ms", "link_rtt_p99_ms", "link_state_loss", "link_command_loss", "link_state_age_ms",
 )
 _FMT = "<" + "d" * len(LIVE_FIELDS)
 _DATA_FMT = "<" + "d" * (len(LIVE_FIELDS) - 1)
@@ -50,6 +53,10 @@ _IDX = {name: i for i, name in enumerate(LIVE_FIELDS)}
 STATUS_CODES: tuple[str, ...] = ("idle", "pending", "approaching", "running", "completed", "stopped", "aborted",
                                  "interrupted", "retreating")
 PHASES: tuple[str, ...] = ("approach", "run", "retreat")
+LINK_CODES: tuple[str, ...] = ("none", "connected", "disconnected")  # none: a device without a link
+LINK_REFRESH_HZ = 10.0  # the link's numbers in the live record, this often (the loop thread; ~20 us each)
+_LINK_NUMBERS = (("rtt_ms", "link_rtt_ms"), ("rtt_p99_ms", "link_rtt_p99_ms"), ("state_loss", "link_state_loss"),
+                 ("command_loss", "link_command_loss"), ("state_age_ms", "link_state_age_ms"))
 
 FLAG_STOP, FLAG_SOFT = 0, 1  # indices in the flags array
 
@@ -227,13 +234,31 @@ def _vent_probe(device, on_vent: Callable[[], None]):
             device.vent()
             on_vent()
 
+        def link_summary(self):
+            return device.link_summary()
+
         def describe(self) -> dict:
             return device.describe()
 
     return VentProbe()
 
 
-def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent, device_options=None):
+def _write_link(values: list, summary: dict | None) -> None:
+    """The link's numbers into the live record's values (committed with the next write)."""
+    nan = math.nan
+    if summary is None:
+        values[_IDX["link_code"]] = 0.0
+        for _, field in _LINK_NUMBERS:
+            values[_IDX[field]] = nan
+        return
+    values[_IDX["link_code"]] = 1.0 if summary.get("connected") else 2.0
+    for key, field in _LINK_NUMBERS:
+        v = summary.get(key)
+        values[_IDX[field]] = nan if v is None else float(v)
+
+
+def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent, device_options=None,
+                on_device: Callable | None = None):
     """The one call into the runtime's session API.
 
     The simulator stands in for the rig in real time and starts where a rig would: hanging at
@@ -260,8 +285,19 @@ def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_ve
             raise SessionError(str(error)) from None
     else:
         device = session_device(config, realtime=True, start="rest", prepared=prep)
+    probe = _vent_probe(device, on_vent)
+    if on_device is not None:
+        on_device(probe)
     return run_session(config, out_dir, stop=stop, soft_stop=stop.soft, observer=observer, prepared=prep,
-                       device=_vent_probe(device, on_vent))
+                       device=probe)
+
+
+def _final_link(values: list, device) -> None:
+    """At a session's end: its link's last numbers, not connected any more (the adapter closed it)."""
+    summary = device.link_summary() if device is not None else None
+    if summary is not None:
+        summary = dict(summary, connected=False)
+    _write_link(values, summary)
 
 
 def lateness_stats(lateness_s, period_s: float) -> dict:
@@ -292,6 +328,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     from controller.runtime.session import SessionConfig, SessionError
 
     session_no = job["session_no"]
+    _write_link(live._values, None)  # until the session's device says otherwise
     live.write(session_no=session_no, status_code=STATUS_CODES.index("pending"), periods=0, time_s=0.0,
                vented_monotonic_s=0.0, stop_seen_monotonic_s=0.0, lateness_s=0.0, phase_code=1)
     stop = _StopWatch(flags, parent_pid, live)
@@ -321,10 +358,18 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     i_late, i_periods, i_status, i_phase = (_IDX[n] for n in ("lateness_s", "periods", "status_code", "phase_code"))
 
     realtime: dict = {}
+    device_box: list = [None]
+    link_every = max(1, int(round(1.0 / (period * LINK_REFRESH_HZ))))  # periods between link refreshes
+    link_countdown = [0]
 
     def observer(s) -> None:
         if not seen:
             realtime.update(_try_realtime())  # the loop thread only (see _try_realtime)
+        link_countdown[0] -= 1
+        if link_countdown[0] <= 0:  # the device's own counters, no lock, no wait: a few microseconds
+            link_countdown[0] = link_every
+            device = device_box[0]
+            _write_link(values, device.link_summary() if device is not None else None)
         off = perf() - s.time_s
         seen.append(off)
         if off < best[0]:
@@ -355,14 +400,16 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     gc.disable()
     try:
         result = _start_loop(config, Path(job["out_dir"]), params, stop, observer, on_vent,
-                             job.get("device_options"))
+                             job.get("device_options"), on_device=lambda d: device_box.__setitem__(0, d))
     except SessionError as error:
         gc.enable()
+        _final_link(values, device_box[0])
         live.write(status_code=STATUS_CODES.index("aborted"))
         conn.send(("failed", session_no, str(error)))
         return
     except Exception as error:
         gc.enable()
+        _final_link(values, device_box[0])
         live.write(status_code=STATUS_CODES.index("aborted"))
         conn.send(("failed", session_no, f"{type(error).__name__}: {error} ({traceback.format_exc(limit=3)!r})"))
         return
@@ -392,6 +439,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
                       "seen_by_loop_monotonic_s": stop.seen_monotonic_s or None,
                       "vented_monotonic_s": vented or None})
     write_meta(result.folder / "meta.json", meta)
+    _final_link(values, device_box[0])  # the link as the session left it (closed: not connected)
     live.write(status_code=STATUS_CODES.index(ended if ended in STATUS_CODES else "aborted"))
     if stop.cause != "server_gone":
         conn.send(("finished", session_no, {"ended": ended, "reason": reason, "vented_monotonic_s": vented,
@@ -506,4 +554,20 @@ def read_live(live: LiveState) -> dict[str, Any] | None:
     record["status"] = STATUS_CODES[code] if 0 <= code < len(STATUS_CODES) else "idle"
     phase = int(record["phase_code"])
     record["phase"] = PHASES[phase] if 0 <= phase < len(PHASES) else "run"
+    record["link"] = link_out(record)
     return record
+
+
+def link_out(record: dict) -> dict | None:
+    """The record's link as the server shows it (LinkOut): None for a device without a link."""
+    code = int(record.get("link_code", 0.0) or 0.0) if math.isfinite(record.get("link_code", 0.0)) else 0
+    if not 0 < code < len(LINK_CODES):
+        return None
+
+    def num(field: str) -> float | None:
+        v = record.get(field)
+        return v if v is not None and math.isfinite(v) else None
+
+    return {"connected": LINK_CODES[code] == "connected", "rtt_ms": num("link_rtt_ms"),
+            "rtt_p99_ms": num("link_rtt_p99_ms"), "state_loss": num("link_state_loss") or 0.0,
+            "command_loss": num("link_command_loss"), "state_age_ms": num("link_state_age_ms")}
