@@ -1,6 +1,8 @@
-"""A real ``airgait serve`` process on a free loopback port, and the load run (tests and benchmarks).
+"""A real ``airgait serve`` process on a free loopback port, an ``airgait emulator`` process (the
+rig), and the load run (tests and benchmarks).
 
-Used by tests/test_server_live.py, tests/test_server_load.py and benchmarks/bench_server.py.
+Used by tests/test_server_live.py, tests/test_server_load.py, tests/test_server_hardware.py,
+benchmarks/bench_server.py and benchmarks/bench_link.py.
 """
 
 from __future__ import annotations
@@ -8,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import signal
 import socket
 import statistics
@@ -113,6 +116,60 @@ class ServerProcess:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class EmulatorProcess:
+    """``airgait emulator --port 0 --realtime ...`` in its own process (as the rig is): ``address``
+    once it listens. ``--realtime``: the scheduling a rig's I/O module has (on this shared
+    computer a normal process can be kept off the processor longer than the 50 ms link timeout)."""
+
+    def __init__(self, *extra: str) -> None:
+        self.extra = extra
+        self.proc: subprocess.Popen | None = None
+        self.address = ""
+
+    def start(self) -> "EmulatorProcess":
+        exe = Path(sys.executable).with_name("airgait")
+        cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
+        self.proc = subprocess.Popen([*cmd, "emulator", "--port", "0", "--realtime", *self.extra],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        line = self.proc.stdout.readline()
+        m = re.search(r"listening on (127\.0\.0\.1:\d+)", line)
+        if not m:
+            rest = self.proc.stdout.read() if self.proc.poll() is not None else ""
+            raise RuntimeError(f"emulator did not start: {line!r} {rest}")
+        self.address = m.group(1)
+        return self
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(5)
+
+    def stop(self) -> None:
+        if self.proc is None:
+            return
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.proc.stdout.close()
+
+    def __enter__(self) -> "EmulatorProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def read_events(path: Path) -> list[dict]:
+    """The emulator's --events file: one JSON object a line (monotonic_s, time_s, event, session)."""
+    if not Path(path).exists():
+        return []
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
 def wait_status(client: httpx.Client, session_id: str, statuses: tuple[str, ...], timeout_s: float = 20.0) -> dict:
@@ -316,3 +373,94 @@ if __name__ == "__main__":
     base, port, n, w, interval = sys.argv[1:6]
     result = asyncio.run(_generate(base, int(port), int(n), int(w), float(interval)))
     sys.stdout.write(json.dumps(result))
+
+
+# A session on the rig (or its emulator): feedback + lag compensation approaches from the hanging
+# leg with the least undershoot at the knee's 0 rad limit (tests/test_hardware.py explains).
+HARDWARE_SESSION = {"device": "hardware", "controller": "feedback", "lag_compensation": True,
+                    "trajectory": {"kind": "sine", "frequency_hz": 0.2}}
+
+
+def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None = None, tries: int = 30,
+                       pollers: int = 50, poll_interval_s: float = 0.5) -> dict:
+    """``tries`` emergency stops (``POST /api/stop``) of sessions on the emulator, each in a session
+    of its own (a stop latches the device's vent until the next session's reset), under the
+    polling load of ``pollers`` clients from a process of their own. Each is timed from just before
+    the request to the emulator's vent, as the emulator logged it (``--events``, on the monotonic
+    clock this process shares). ``problems`` lists every try whose stop did not work: the session
+    did not end ``stopped``, the emulator did not vent on the stop's own vent command (its
+    watchdog, or nothing), or (with the emulator's ``--record``) a set-point after the vent was not
+    zero or the vent was not latched until the next session."""
+    latencies: list[float] = []
+    problems: list[str] = []
+    vents: list[tuple[int, float]] = []  # (device session, vent instant)
+    with httpx.Client(base_url=server.base, headers=server.headers, timeout=10.0) as main:
+        load = _LoadProcess(server, pollers, 0, poll_interval_s)
+        load.go("-")
+        try:
+            for k in range(tries):
+                r = main.post("/api/sessions", json={**HARDWARE_SESSION, "duration_s": 60.0})
+                if r.status_code != 201:
+                    problems.append(f"try {k}: POST /api/sessions {r.status_code} {r.text[:200]}")
+                    time.sleep(0.2)
+                    continue
+                sid = r.json()["id"]
+                deadline = time.monotonic() + 20
+                while time.monotonic() < deadline:  # the loop itself runs (not still preparing)
+                    live = main.get(f"/api/sessions/{sid}").json().get("live")
+                    if live and live["periods"] >= 10:
+                        break
+                    time.sleep(0.02)
+                time.sleep(0.05)
+                t_send = time.monotonic()
+                answer = main.post("/api/stop")
+                done = wait_status(main, sid, ("completed", "stopped", "aborted", "interrupted"), 10.0)
+                if answer.status_code != 200 or not answer.json()["stopped"] or done["status"] != "stopped":
+                    problems.append(f"try {k}: stop {answer.status_code} {answer.text[:120]}; session "
+                                    f"{done['status']} ({done.get('reason')})")
+                    continue
+                session = main.get(f"/api/sessions/{sid}/meta.json").json()["device"]["link"]["session"]
+                mine = [e for e in read_events(events) if e["session"] == session]
+                latched = [e for e in mine if e["event"] in ("vent", "watchdog")]
+                if not latched or latched[0]["event"] != "vent" or latched[0]["monotonic_s"] < t_send:
+                    problems.append(f"try {k}: the emulator's events of the session: {mine}")
+                    continue
+                vent_at = latched[0]["monotonic_s"]
+                if any(e["event"] == "reset" and e["monotonic_s"] > vent_at for e in mine):
+                    problems.append(f"try {k}: a reset of the stopped session after its vent: {mine}")
+                latencies.append(vent_at - t_send)
+                vents.append((session, vent_at))
+        finally:
+            stats = load.finish()
+    if record is not None:
+        problems += _moved_after_vent(record, vents)
+    return {"tries": tries, "stopped": len(latencies), "problems": problems,
+            "latencies_s": latencies,
+            "stop_to_vent_p50_ms": 1000 * statistics.median(latencies) if latencies else float("nan"),
+            "stop_to_vent_p99_ms": 1000 * quantile(latencies, 0.99),
+            "stop_to_vent_max_ms": 1000 * max(latencies) if latencies else float("nan"),
+            "requests": stats["requests"], "failed_requests": stats["failed"],
+            "request_p99_ms": 1000 * quantile(stats["latency_s"], 0.99)}
+
+
+def _moved_after_vent(record: Path, vents: list[tuple[int, float]]) -> list[str]:
+    """From the emulator's true-state record: every 1 ms row of a stopped session from its vent on
+    must hold all six set-points at zero, latched (nothing moves until the next session's reset)."""
+    import csv
+
+    first = {session: at for session, at in vents}
+    bad: dict[int, int] = {}
+    rows = 0
+    with Path(record).open(newline="") as handle:
+        for row in csv.DictReader(handle):
+            session = int(row["session"])
+            at = first.get(session)
+            if at is None or float(row["monotonic_s"]) < at + 1e-6:
+                continue
+            rows += 1
+            if row["latched"] != "1" or any(float(v) != 0.0 for c, v in row.items() if c.endswith("_setpoint_mpa")):
+                bad[session] = bad.get(session, 0) + 1
+    out = [f"session {s}: {n} rows after its vent with a set-point or unlatched" for s, n in bad.items()]
+    if vents and rows == 0:
+        out.append("the emulator's record has no row after any vent")
+    return out

@@ -75,6 +75,40 @@ class PhasePlan(_Open):
     retreat_s: float = 2.0
 
 
+class RoundTripInfo(_Open):
+    """Round trips of the session's commands, as their echoes came back [ms] (None: no echo yet)."""
+
+    last: float | None = None
+    p50: float | None = None
+    p99: float | None = None
+    max: float | None = None
+    samples: int = 0
+
+
+class LinkInfo(_Open):
+    """The rig's link over a session (the hardware adapter's ``link_state()`` at the end)."""
+
+    address: str
+    connected: bool
+    rtt_ms: RoundTripInfo
+    states_received: int
+    states_lost: int
+    state_loss: float  # fraction of the device's states lost (gaps in their sequence)
+    commands_sent: int
+    command_loss: float | None  # fraction the device did not get (None: it never echoed one)
+    commands_rejected_by_device: int
+    bad_datagrams: int  # invalid, foreign or out-of-order states
+    send_errors: int = 0
+    fault: str | None = None  # the link's fault, if it ended the session
+
+
+class DeviceInfo(_Open):
+    """The device a session ran on (``Device.describe()``); ``link`` for a rig (written at the end)."""
+
+    kind: str
+    link: LinkInfo | None = None
+
+
 class SessionMeta(_Open):
     format: str = META_FORMAT
     session_id: str
@@ -86,7 +120,7 @@ class SessionMeta(_Open):
     fault: str | None = None  # the fault's kind when aborted (a device fault, safety, tracking_error ...)
     trajectory: dict[str, Any]
     controller: dict[str, Any]
-    device: dict[str, Any]
+    device: DeviceInfo
     rate_hz: float
     duration_s: float
     seed: int

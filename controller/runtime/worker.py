@@ -328,7 +328,10 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     from controller.runtime.session import SessionConfig, SessionError
 
     session_no = job["session_no"]
-    _write_link(live._values, None)  # until the session's device says otherwise
+    # A rig's link is not up until the session's device opens it (the loop's first period says);
+    # a simulator has none.
+    hardware = (job.get("config") or {}).get("device") == "hardware"
+    _write_link(live._values, {"connected": False} if hardware else None)
     live.write(session_no=session_no, status_code=STATUS_CODES.index("pending"), periods=0, time_s=0.0,
                vented_monotonic_s=0.0, stop_seen_monotonic_s=0.0, lateness_s=0.0, phase_code=1)
     stop = _StopWatch(flags, parent_pid, live)
