@@ -392,25 +392,42 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
     watchdog, or nothing), or (with the emulator's ``--record``) a set-point after the vent was not
     zero or the vent was not latched until the next session."""
     latencies: list[float] = []
+    server_side: list[float] = []
     problems: list[str] = []
+    refused: list[str] = []
     vents: list[tuple[int, float]] = []  # (device session, vent instant)
     with httpx.Client(base_url=server.base, headers=server.headers, timeout=10.0) as main:
         load = _LoadProcess(server, pollers, 0, poll_interval_s)
         load.go("-")
         try:
-            for k in range(tries):
+            k = 0
+            while k < tries:
                 r = main.post("/api/sessions", json={**HARDWARE_SESSION, "duration_s": 60.0})
                 if r.status_code != 201:
                     problems.append(f"try {k}: POST /api/sessions {r.status_code} {r.text[:200]}")
+                    k += 1
                     time.sleep(0.2)
                     continue
                 sid = r.json()["id"]
                 deadline = time.monotonic() + 20
+                body: dict = {}
                 while time.monotonic() < deadline:  # the loop itself runs (not still preparing)
-                    live = main.get(f"/api/sessions/{sid}").json().get("live")
-                    if live and live["periods"] >= 10:
+                    body = main.get(f"/api/sessions/{sid}").json()
+                    live = body.get("live")
+                    if (live and live["periods"] >= 10) or body["status"] not in ("pending", "running"):
                         break
                     time.sleep(0.02)
+                if body.get("status") == "aborted" and "no approach from" in (body.get("reason") or ""):
+                    # The previous stop vented the leg mid-move and it still swings (a lightly
+                    # damped pendulum): the approach planner refuses to start outside the range
+                    # of motion, as it must. Not a stop to time: wait, and start again.
+                    refused.append(body["reason"])
+                    if len(refused) > tries // 3:
+                        problems.append(f"{len(refused)} sessions refused to start: {refused[-1]}")
+                        break
+                    time.sleep(1.0)
+                    continue
+                k += 1
                 time.sleep(0.05)
                 t_send = time.monotonic()
                 answer = main.post("/api/stop")
@@ -419,10 +436,17 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
                     problems.append(f"try {k}: stop {answer.status_code} {answer.text[:120]}; session "
                                     f"{done['status']} ({done.get('reason')})")
                     continue
-                session = main.get(f"/api/sessions/{sid}/meta.json").json()["device"]["link"]["session"]
+                meta = main.get(f"/api/sessions/{sid}/meta.json").json()
+                session = meta["device"]["link"]["session"]
+                if (meta.get("stop") or {}).get("stop_to_vent_s") is not None:
+                    server_side.append(meta["stop"]["stop_to_vent_s"])  # the server's part: request to vent call
                 mine = [e for e in read_events(events) if e["session"] == session]
-                latched = [e for e in mine if e["event"] in ("vent", "watchdog")]
-                if not latched or latched[0]["event"] != "vent" or latched[0]["monotonic_s"] < t_send:
+                # From the session's last reset before the stop (a watchdog trip while it prepared,
+                # possible on a loaded computer, is cleared by the reset before its first command):
+                # the first latch after it must be the stop's vent.
+                resets = [i for i, e in enumerate(mine) if e["event"] == "reset" and e["monotonic_s"] <= t_send]
+                latched = [e for e in mine[resets[-1] if resets else 0:] if e["event"] in ("vent", "watchdog")]
+                if not resets or not latched or latched[0]["event"] != "vent" or latched[0]["monotonic_s"] < t_send:
                     problems.append(f"try {k}: the emulator's events of the session: {mine}")
                     continue
                 vent_at = latched[0]["monotonic_s"]
@@ -434,8 +458,10 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
             stats = load.finish()
     if record is not None:
         problems += _moved_after_vent(record, vents)
-    return {"tries": tries, "stopped": len(latencies), "problems": problems,
+    return {"tries": tries, "stopped": len(latencies), "problems": problems, "refused_starts": len(refused),
             "latencies_s": latencies,
+            "server_stop_to_vent_p50_ms": 1000 * statistics.median(server_side) if server_side else float("nan"),
+            "server_stop_to_vent_p99_ms": 1000 * quantile(server_side, 0.99),
             "stop_to_vent_p50_ms": 1000 * statistics.median(latencies) if latencies else float("nan"),
             "stop_to_vent_p99_ms": 1000 * quantile(latencies, 0.99),
             "stop_to_vent_max_ms": 1000 * max(latencies) if latencies else float("nan"),
