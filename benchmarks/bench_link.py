@@ -1,12 +1,19 @@
 """The rig link on loopback: round trip, loss, time to abort, time to vent.
 
-    python benchmarks/bench_link.py [--tries N]
+    python benchmarks/bench_link.py [--tries N] [--server-stops N] [--pollers N] [--only-server]
 
 Reports, over real UDP sockets with the emulator in its own process (``airgait emulator``):
 the round-trip time (p50, p99) and the control loop's lateness of a 3 s session; the loss the
 adapter reports with 5 % injected loss; the time from killing the emulator to the session's
 abort (link lost); the time from a stop to the emulator's vent; and the time from killing the host (kill -9) to the emulator's vent, measured
 on the emulator's clock from its last valid command (median and max over the tries).
+
+Then through the session server (``airgait serve --device hardware`` and ``airgait emulator``,
+each its own process): the link as the live record shows it, and ``--server-stops`` emergency
+stops (``POST /api/stop``) while ``--pollers`` clients load the API from a process of their own,
+each timed from the request to the vent in the emulator's event log (``--events``, on the
+monotonic clock), with the server's part (request at the route to the loop's vent call) and the
+HTTP part (the client's send to the route) apart. tests/test_server_hardware.py gates it.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from controller.model.params import default_params
 from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
 CLI = "import sys; from app.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
@@ -53,8 +61,55 @@ def session(out: Path, name: str, address: str, duration_s: float, **kw):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--tries", type=int, default=5)
+    ap.add_argument("--server-stops", type=int, default=30)
+    ap.add_argument("--pollers", type=int, default=50)
+    ap.add_argument("--only-server", action="store_true", help="only the session server's part")
     args = ap.parse_args()
     out = Path(tempfile.mkdtemp(prefix="bench-link-"))
+    if not args.only_server:
+        direct(args, out)
+    through_server(args, out)
+
+
+def through_server(args, out: Path) -> None:
+    import httpx
+
+    from serverproc import HARDWARE_SESSION, EmulatorProcess, ServerProcess, run_hardware_stops, wait_status
+
+    events, record = out / "events.jsonl", out / "emulator.csv"
+    # joint damping: the leg a stop lets fall comes to rest before the next session (see the test)
+    with EmulatorProcess("--events", str(events), "--record", str(record), "--effects", "viscous_friction:knee=0.5",
+                         "viscous_friction:hip=1") as emu, \
+            ServerProcess(out / "server", extra_args=("--device", "hardware", "--device-address", emu.address)) as server:
+        with httpx.Client(base_url=server.base, headers=server.headers, timeout=10) as client:
+            sid = client.post("/api/sessions", json={**HARDWARE_SESSION, "duration_s": 3.0}).json()["id"]
+            links = []
+            while True:
+                body = client.get(f"/api/sessions/{sid}").json()
+                if body["status"] not in ("pending", "running"):
+                    break
+                link = (body.get("live") or {}).get("link")
+                if link and link["connected"]:
+                    links.append(link)
+                time.sleep(0.1)
+            wait_status(client, sid, ("completed", "stopped", "aborted"))
+        if links:
+            rtt = [x["rtt_ms"] for x in links if x["rtt_ms"] is not None]
+            p99 = [x["rtt_p99_ms"] for x in links if x["rtt_p99_ms"] is not None]
+            print(f"server, live link of a 3 s session ({len(links)} polls): round trip median of the live p50 "
+                  f"{statistics.median(rtt):.2f} ms, of the live p99 {statistics.median(p99):.2f} ms (max "
+                  f"{max(p99):.2f}); state loss {links[-1]['state_loss']:.4f}, command loss {links[-1]['command_loss']}")
+        r = run_hardware_stops(server, events, record, tries=args.server_stops, pollers=args.pollers)
+    print(f"server, POST /api/stop -> emulator vented, {r['stopped']} of {r['tries']} stops under {args.pollers} "
+          f"polling clients: p50 {r['stop_to_vent_p50_ms']:.1f} ms, p99 {r['stop_to_vent_p99_ms']:.1f} ms, max "
+          f"{r['stop_to_vent_max_ms']:.1f} ms (limit p99 50 ms); the server's part p50 "
+          f"{r['server_stop_to_vent_p50_ms']:.1f} / p99 {r['server_stop_to_vent_p99_ms']:.1f} ms, client to the route "
+          f"p50 {r['request_to_route_p50_ms']:.1f} / p99 {r['request_to_route_p99_ms']:.1f} ms; API requests "
+          f"{r['requests']} ({r['failed_requests']} failed, p99 {r['request_p99_ms']:.0f} ms); "
+          f"{len(r['ended_before_stop'])} sessions ended before their stop; problems: {r['problems'] or 'none'}")
+
+
+def direct(args, out: Path) -> None:
 
     proc, address = emulator()
     r, _ = session(out, "clean", address, 3.0)

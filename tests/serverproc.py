@@ -393,6 +393,7 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
     zero or the vent was not latched until the next session."""
     latencies: list[float] = []
     server_side: list[float] = []
+    to_server: list[float] = []
     problems: list[str] = []
     refused: list[str] = []
     vents: list[tuple[int, float]] = []  # (device session, vent instant)
@@ -402,7 +403,10 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
         try:
             k = 0
             while k < tries:
-                r = main.post("/api/sessions", json={**HARDWARE_SESSION, "duration_s": 60.0})
+                # The stop comes in the approach: a short session of a short period is quicker to
+                # check and prepare (the feasibility check's dry run).
+                r = main.post("/api/sessions", json={**HARDWARE_SESSION, "duration_s": 2.0,
+                                                     "trajectory": {"kind": "sine", "frequency_hz": 0.5}})
                 if r.status_code != 201:
                     problems.append(f"try {k}: POST /api/sessions {r.status_code} {r.text[:200]}")
                     k += 1
@@ -417,15 +421,16 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
                     if (live and live["periods"] >= 10) or body["status"] not in ("pending", "running"):
                         break
                     time.sleep(0.02)
-                if body.get("status") == "aborted" and "no approach from" in (body.get("reason") or ""):
-                    # The previous stop vented the leg mid-move and it still swings (a lightly
-                    # damped pendulum): the approach planner refuses to start outside the range
-                    # of motion, as it must. Not a stop to time: wait, and start again.
-                    refused.append(body["reason"])
+                if body.get("status") in ("aborted", "completed", "stopped", "interrupted"):
+                    # It ended before its stop: e.g. the previous stop let the leg fall and it still
+                    # swings out of the range of motion (the approach refuses to start there, as it
+                    # must), or the host was held off the processor for 100 ms and the device's
+                    # watchdog vented (as it must). Not a stop to time: reported, and started again.
+                    refused.append(f"{body['status']}: {body.get('reason')}")
                     if len(refused) > tries // 3:
-                        problems.append(f"{len(refused)} sessions refused to start: {refused[-1]}")
+                        problems.append(f"{len(refused)} sessions ended before their stop: {refused}")
                         break
-                    time.sleep(1.0)
+                    time.sleep(0.5)
                     continue
                 k += 1
                 time.sleep(0.05)
@@ -438,8 +443,11 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
                     continue
                 meta = main.get(f"/api/sessions/{sid}/meta.json").json()
                 session = meta["device"]["link"]["session"]
-                if (meta.get("stop") or {}).get("stop_to_vent_s") is not None:
-                    server_side.append(meta["stop"]["stop_to_vent_s"])  # the server's part: request to vent call
+                stop = meta.get("stop") or {}
+                if stop.get("stop_to_vent_s") is not None:
+                    server_side.append(stop["stop_to_vent_s"])  # the server's part: request to vent call
+                if stop.get("requested_monotonic_s") is not None:
+                    to_server.append(stop["requested_monotonic_s"] - t_send)  # HTTP: client to route
                 mine = [e for e in read_events(events) if e["session"] == session]
                 # From the session's last reset before the stop (a watchdog trip while it prepared,
                 # possible on a loaded computer, is cleared by the reset before its first command):
@@ -458,8 +466,10 @@ def run_hardware_stops(server: ServerProcess, events: Path, record: Path | None 
             stats = load.finish()
     if record is not None:
         problems += _moved_after_vent(record, vents)
-    return {"tries": tries, "stopped": len(latencies), "problems": problems, "refused_starts": len(refused),
+    return {"tries": tries, "stopped": len(latencies), "problems": problems, "ended_before_stop": refused,
             "latencies_s": latencies,
+            "request_to_route_p50_ms": 1000 * statistics.median(to_server) if to_server else float("nan"),
+            "request_to_route_p99_ms": 1000 * quantile(to_server, 0.99),
             "server_stop_to_vent_p50_ms": 1000 * statistics.median(server_side) if server_side else float("nan"),
             "server_stop_to_vent_p99_ms": 1000 * quantile(server_side, 0.99),
             "stop_to_vent_p50_ms": 1000 * statistics.median(latencies) if latencies else float("nan"),

@@ -68,6 +68,7 @@ def test_a_server_session_runs_on_the_emulator_through_the_adapter(tmp_path):
 
 # ------------------------------------------------------------------ a real server process on the emulator
 LINK_KEYS = set(LinkOut.model_fields)
+RESTING_RIG = ("--effects", "viscous_friction:knee=0.5", "viscous_friction:hip=1")
 ENDED = ("completed", "stopped", "aborted", "interrupted")
 
 
@@ -203,16 +204,22 @@ def test_an_emergency_stop_reaches_the_emulator_as_a_vent_within_50_ms_under_loa
     own command (not its watchdog), and its true-state record holds every set-point at zero and
     the vent latched from then until the next session. The latency figure (p99 <= 50 ms) is a
     latency on a shared virtual machine whose host can take the CPU away for tens of milliseconds
-    (benchmarks/bench_link.py reports the distribution): it must hold in one of up to three rounds."""
+    (benchmarks/bench_link.py reports the distribution): it must hold in one of two rounds, as the
+    other timing gates do (tests/test_server_load.py). A session that ends before its stop (the
+    leg still out of its range of motion, a watchdog vent when the host was held off the
+    processor) is not a stop: it is started again, at most 10 times a round."""
     events, record = tmp_path / "events.jsonl", tmp_path / "emulator.csv"
     rounds = []
-    with EmulatorProcess("--events", str(events), "--record", str(record)) as emulator, \
+    # A rig with some joint damping: the leg a stop lets fall comes to rest (the nominal model's
+    # leg swings for seconds, in and out of the range of motion the next session must start in).
+    with EmulatorProcess("--events", str(events), "--record", str(record), *RESTING_RIG) as emulator, \
             _hardware_server(tmp_path, emulator.address) as server:
-        for _ in range(3):
+        for _ in range(2):
             r = run_hardware_stops(server, events, record, tries=30, pollers=50, poll_interval_s=0.5)
             assert r["problems"] == [] and r["stopped"] == 30, r["problems"]
             assert r["failed_requests"] == 0 and r["requests"] >= 50  # the load ran, and was served
             rounds.append((r["stop_to_vent_p50_ms"], r["stop_to_vent_p99_ms"]))
             if r["stop_to_vent_p99_ms"] <= 50.0:
                 return
-    raise AssertionError(f"stop-to-vent p50, p99 [ms] per round of 30: {rounds}; limit p99 50 ms")
+    raise AssertionError(f"stop-to-vent p50, p99 [ms] per round of 30: {rounds}; limit p99 50 ms "
+                         f"(the last round: {r})")
