@@ -566,3 +566,58 @@ def test_bad_hardware_inputs_get_one_line(capsys, argv, words):
     err = capsys.readouterr().err.strip()
     assert words in err and "\n" not in err and "Traceback" not in err
 
+
+
+# ------------------------------------------------------------------ the status query
+def test_a_status_query_is_answered_and_changes_nothing():
+    from controller.devices.hardware import probe_device
+
+    # the codec: QUERY goes alone, with zero set-points
+    q = proto.decode_command(proto.encode_command(proto.Command(1, 0, 0, (0.0,) * 6, query=True)))
+    assert q.query and not q.vent and not q.reset
+    body = bytearray(proto.encode_command(proto.Command(1, 0, 0, (0.0,) * 6, vent=True)))
+    body[21] |= proto.FLAG_QUERY  # VENT | QUERY, resealed
+    with pytest.raises(proto.ProtocolError, match="alone"):
+        proto.decode_command(bytes(body[:-4]) + zlib_crc(bytes(body[:-4])))
+    with pytest.raises(ValueError):
+        proto.encode_command(proto.Command(1, 0, 0, (0.1,) + (0.0,) * 5, query=True))
+
+    with emulator_thread() as emu:
+        fresh = probe_device(emu.address, 0.5)  # power-up: vented, no session
+        assert fresh["answered"] and fresh["session"] == 0 and fresh["vented"] and "power_up" in fresh["status"]
+        # a host's session (a raw socket), and a query from elsewhere while it runs
+        host = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        host.connect((emu.host, emu.port))
+        host.settimeout(0.5)
+        host.send(proto.encode_command(proto.Command(1, 99, 0, (0.0,) * 6, reset=True)))
+        seqs, seq = [], 1
+        answer = None
+        t_end = time.monotonic() + 0.4
+        while time.monotonic() < t_end:
+            seq += 1
+            host.send(proto.encode_command(proto.Command(seq, 99, 0, (0.1,) * 6)))
+            if answer is None and time.monotonic() > t_end - 0.2:
+                rejected_before = emu.stats.commands_rejected
+                answer = probe_device(emu.address, 0.5)
+            try:
+                while True:
+                    host.settimeout(0.0)
+                    seqs.append(proto.decode_state(host.recv(2048)).seq)
+            except (BlockingIOError, socket.timeout):
+                pass
+            time.sleep(0.005)
+        host_address = host.getsockname()
+        host.close()
+        assert answer["answered"] and answer["session"] == 99 and not answer["vented"], answer
+        assert emu.stats.queries == 2 and emu.stats.commands_rejected == rejected_before
+        assert emu.session == 99 and tuple(emu.host_addr) == tuple(host_address)  # the host stayed the host
+        assert not emu.latched and emu.rx == seq  # every command of the session counted, the query not
+        # the host saw its states without a gap (the answer reused the last seq)
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), seqs
+    # nobody at the address: not answered, one line why
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    gone = probe_device(f"127.0.0.1:{port}", 0.2)
+    assert not gone["answered"] and gone["detail"] and "\n" not in gone["detail"]
