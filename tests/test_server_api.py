@@ -338,7 +338,12 @@ def raw_request(app, method: str, raw_path: str) -> tuple[int, bytes]:
         elif message["type"] == "http.response.body":
             sent["body"] += message.get("body", b"")
 
-    asyncio.run(app(scope, receive, send))
+    # In a thread of its own: a test before this one (Playwright's sync API, tests/browser) may
+    # leave an event loop running in this thread, where asyncio.run refuses to start another.
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        pool.submit(asyncio.run, app(scope, receive, send)).result()
     return sent["status"], sent["body"]
 
 

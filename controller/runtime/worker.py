@@ -292,9 +292,9 @@ def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_ve
                        device=probe)
 
 
-def _final_link(values: list, device) -> None:
+def _final_link(values: list, device, hardware: bool) -> None:
     """At a session's end: its link's last numbers, not connected any more (the adapter closed it)."""
-    summary = device.link_summary() if device is not None else None
+    summary = device.link_summary() if device is not None else ({"connected": False} if hardware else None)
     if summary is not None:
         summary = dict(summary, connected=False)
     _write_link(values, summary)
@@ -406,13 +406,13 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
                              job.get("device_options"), on_device=lambda d: device_box.__setitem__(0, d))
     except SessionError as error:
         gc.enable()
-        _final_link(values, device_box[0])
+        _final_link(values, device_box[0], hardware)
         live.write(status_code=STATUS_CODES.index("aborted"))
         conn.send(("failed", session_no, str(error)))
         return
     except Exception as error:
         gc.enable()
-        _final_link(values, device_box[0])
+        _final_link(values, device_box[0], hardware)
         live.write(status_code=STATUS_CODES.index("aborted"))
         conn.send(("failed", session_no, f"{type(error).__name__}: {error} ({traceback.format_exc(limit=3)!r})"))
         return
@@ -442,7 +442,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
                       "seen_by_loop_monotonic_s": stop.seen_monotonic_s or None,
                       "vented_monotonic_s": vented or None})
     write_meta(result.folder / "meta.json", meta)
-    _final_link(values, device_box[0])  # the link as the session left it (closed: not connected)
+    _final_link(values, device_box[0], hardware)  # the link as the session left it (closed: not connected)
     live.write(status_code=STATUS_CODES.index(ended if ended in STATUS_CODES else "aborted"))
     if stop.cause != "server_gone":
         conn.send(("finished", session_no, {"ended": ended, "reason": reason, "vented_monotonic_s": vented,
