@@ -55,7 +55,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         app = create_app(args.sessions_dir, token=token, params_file=args.params, device=args.device,
                          device_options=device_options, host=args.host,
                          port=args.port, allowed_hosts=tuple(args.allow_host or ()), eager_loop=True,
-                         secure_cookie=tls)
+                         secure_cookie=tls, viewer=not args.no_viewer)
     except ParameterError as error:
         raise CliError(str(error)) from None
     # The server (and the loop process it spawns, which inherits it) ahead of the machine's ordinary
@@ -122,6 +122,8 @@ def register(sub, with_params) -> None:
     p.add_argument("--ssl-keyfile", metavar="FILE", help="TLS key (uvicorn)")
     p.add_argument("--nice", type=int, default=5, choices=range(0, 20), metavar="N",
                    help="raise the server's priority by N (default 5; 0: leave it)")
+    p.add_argument("--no-viewer", action="store_true",
+                   help="no 3D view (viser): /viewer/ answers 503, /api/viewer/state says enabled false")
     p.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"))
     p.set_defaults(func=cmd_serve)
 

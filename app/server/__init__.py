@@ -31,7 +31,8 @@ from controller import __version__
 from .manager import ApiError, SessionManager, _field_loc
 from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, HealthOut, LiveMessage, OrthosisOut, PatientCreate,
                      PatientOut, PatientPatch, PatientSettings, PreviewOut, RecordingOut, SessionList, SessionOut,
-                     SessionRequest, StopOut)
+                     SessionRequest, StopOut, ViewerShow, ViewerState)
+from .relay import register_viewer_routes
 from .security import COOKIE_NAME, LOOPBACK_NAMES, Guard, cookie_value
 from .store import ID_PATTERN, Store, StoreError, json_safe, now_iso
 
@@ -76,8 +77,11 @@ def _sign_in_page() -> str:
 def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, params_file: str | None = None,
                device: str = "simulator", host: str = "127.0.0.1", port: int | None = None,
                device_options: dict | None = None,
-               allowed_hosts: tuple[str, ...] = (), eager_loop: bool = False, secure_cookie: bool = False) -> FastAPI:
-    """The app. ``token`` defaults to AIRGAIT_TOKEN or a fresh random one (``app.state.token``)."""
+               allowed_hosts: tuple[str, ...] = (), eager_loop: bool = False, secure_cookie: bool = False,
+               viewer: bool = True) -> FastAPI:
+    """The app. ``token`` defaults to AIRGAIT_TOKEN or a fresh random one (``app.state.token``).
+
+    ``viewer``: run the 3D view (viser on loopback, relayed at /viewer/; app/server/viewer.py)."""
     from controller.runtime.files import load_params
 
     token = token or os.environ.get("AIRGAIT_TOKEN") or secrets.token_urlsafe(32)
@@ -94,9 +98,19 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         mgr.start()
         holder["manager"] = mgr
         app.state.manager = mgr
+        view = None
+        if viewer:
+            from .viewer import ViewerService
+
+            view = ViewerService(mgr, params)
+            await asyncio.to_thread(view.start)
+        holder["viewer"] = view
+        app.state.viewer = view
         try:
             yield
         finally:
+            if view is not None:
+                await asyncio.to_thread(view.close)
             await asyncio.to_thread(mgr.close)
             store.close()
 
@@ -386,6 +400,9 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         except (WebSocketDisconnect, RuntimeError, OSError):
             return
 
+    # ------------------------------------------------------------------------ 3D view
+    register_viewer_routes(app, holder, GUARDED, NOT_FOUND, _err)
+
     def custom_openapi():
         if app.openapi_schema:
             return app.openapi_schema
@@ -395,7 +412,9 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         schema.setdefault("components", {}).setdefault("schemas", {})["LiveMessage"] = \
             LiveMessage.model_json_schema(ref_template="#/components/schemas/{model}")
         schema["x-websockets"] = {"/api/live": {"message": {"$ref": "#/components/schemas/LiveMessage"},
-                                                "rate_hz": LIVE_RATE_HZ}}
+                                                "rate_hz": LIVE_RATE_HZ},
+                                  "/viewer/ws": {"description": "viser's websocket, relayed (binary msgpack, "
+                                                                "subprotocol viser-v<version>)"}}
         app.openapi_schema = schema
         return schema
 

@@ -202,3 +202,77 @@ class LiveMessage(BaseModel):
     pressure_mpa: list[float] = Field(description="the six commanded pressures, in muscle order")
     lateness_s: float = Field(description="this period's lateness (observed)")
     periods: int
+
+
+# ----------------------------------------------------------------------------- the 3D view
+XY = Annotated[list[float], Field(min_length=2, max_length=2, description="(x, y) [m], sagittal frame")]
+
+
+class ViewerShow(BaseModel):
+    model_config = _STRICT
+
+    session_id: str = Field(pattern=ID_PATTERN, max_length=96, description="a session with a log.csv")
+
+
+class ViewerPose(BaseModel):
+    hip_rad: float
+    knee_rad: float
+    hip_ref_rad: float
+    knee_ref_rad: float
+    knee_m: XY
+    ankle_m: XY = Field(description="measured ankle (forward kinematics of hip_rad, knee_rad)")
+    ankle_ref_m: XY
+
+
+class ViewerMuscle(BaseModel):
+    name: str
+    pressure_mpa: float | None
+    rgb: list[int] = Field(min_length=3, max_length=3, description="its colour on the 0..0.5 MPa scale")
+    origin_m: XY
+    insertion_m: XY
+
+
+class ViewerPaths(BaseModel):
+    points: int = Field(description="ankle path samples shown (measured and reference alike)")
+    capacity: int | None = Field(description="live: the ring's size; a finished session: none")
+    decimation: int = Field(description="a finished session: every k-th log row (and the last)")
+    log_rows: int | None
+    period_s: float | None = Field(description="the reference's period (the dashes repeat with it)")
+    reference_dashes: int
+    reference_gaps: int
+
+
+class ViewerPoints(BaseModel):
+    time_s: list[float]
+    measured_m: list[XY]
+    reference_m: list[XY]
+
+
+class ViewerRelay(BaseModel):
+    connections: int
+    open: int
+    to_browser_messages: int
+    to_browser_bytes: int
+    from_browser_messages: int
+
+
+class ViewerState(BaseModel):
+    """What the 3D view shows (GET /api/viewer/state): data, for tests and diagnostics."""
+
+    enabled: bool = Field(description="false: the server runs with --no-viewer")
+    host: str = Field(description="viser's bind address (always loopback)")
+    port: int | None = Field(description="viser's port (reach it only through /viewer/ws)")
+    mode: Literal["idle", "live", "finished", "off"]
+    session_id: str | None
+    time_s: float | None = Field(description="the loop time of the state shown")
+    seq: int | None
+    phase: str | None
+    update_count: int = Field(description="scene updates so far")
+    updates_per_s: float = Field(description="scene updates per second over the last 2 s")
+    clients: int = Field(description="viser clients connected (through the relay)")
+    relay: ViewerRelay
+    pose: ViewerPose | None
+    muscles: list[ViewerMuscle]
+    paths: ViewerPaths | None
+    nodes: list[str] = Field(description="scene node names")
+    points: ViewerPoints | None = None

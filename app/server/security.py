@@ -6,8 +6,10 @@ A pure ASGI middleware, so it guards HTTP and websockets alike and runs before a
   on) -> 400: a DNS-rebinding page cannot talk to us under its own name;
 * an Origin header that is not the server's own origin -> 403 (cross-site requests and
   cross-site websocket hijacking);
-* every ``/api`` path except ``GET /api/health`` needs ``Authorization: Bearer TOKEN`` or the
-  session cookie -> else 401. Comparisons are constant-time (hmac.compare_digest).
+* every ``/api`` path except ``GET /api/health``, and every ``/viewer`` path (the 3D view's page
+  and its websocket relay: viser itself has no authentication), needs ``Authorization: Bearer
+  TOKEN`` or the session cookie -> else 401 (a websocket: closed before the handshake completes).
+  Comparisons are constant-time (hmac.compare_digest).
 
 The cookie's value is derived from the token (HMAC), so it carries no token and outlives a
 restart with the same token; it is HttpOnly and SameSite=Strict.
@@ -24,6 +26,13 @@ from urllib.parse import urlsplit
 COOKIE_NAME = "airgait_session"
 LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1", "[::1]"})
 PUBLIC = frozenset({("GET", "/api/health")})
+GUARDED_PREFIXES = ("/api", "/viewer")
+
+
+def needs_token(method: str, path: str) -> bool:
+    """Whether this request needs the token: /api (but its public routes) and /viewer."""
+    guarded = any(path == p or path.startswith(p + "/") for p in GUARDED_PREFIXES)
+    return guarded and (method, path) not in PUBLIC
 
 
 def cookie_value(token: str) -> str:
@@ -95,7 +104,7 @@ class Guard:
         else:
             path = scope.get("path", "")
             method = scope.get("method", "GET") if kind == "http" else "GET"
-            if (path == "/api" or path.startswith("/api/")) and (method, path) not in PUBLIC:
+            if needs_token(method, path):
                 if not self._authorized(headers):
                     status, message = 401, "missing or wrong token (Authorization: Bearer TOKEN, or the session cookie)"
         if status is None:
