@@ -250,7 +250,9 @@ class ViewerService:
             with contextlib.suppress(Exception):
                 server._websock_server.unregister_handler(message)
         server.request_share_url = lambda *a, **k: None  # type: ignore[method-assign]
-        server.gui.configure_theme(control_layout="collapsible", show_logo=False, show_share_button=False)
+        server.gui.configure_theme(show_logo=False, show_share_button=False)
+        with contextlib.suppress(Exception):  # viser's own panel (scene tree, camera reset), folded away
+            server.gui.main_panel.minimize()
         server.initial_camera.position = CAMERA_POSITION
         server.initial_camera.look_at = CAMERA_LOOK_AT
         server.initial_camera.up = CAMERA_UP
