@@ -163,7 +163,7 @@ def _listening_addresses(port: int) -> set[str]:
 def test_service_scene_follows_records_bounded_and_resets(params):
     mgr = _FakeManager()
     svc = ViewerService(mgr, params, live_points=50)
-    svc.start()
+    svc.start(poll=False)  # this test polls itself
     try:
         assert _listening_addresses(svc.port) == {"127.0.0.1"}
         # The share tunnel (to the internet) is gone: no handler, and the method is inert.

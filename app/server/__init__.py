@@ -103,7 +103,15 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
             from .viewer import ViewerService
 
             view = ViewerService(mgr, params)
-            await asyncio.to_thread(view.start)
+            try:
+                await asyncio.to_thread(view.start)
+            except Exception as error:  # the sessions do not depend on the view: serve without it
+                import sys
+
+                print(f"airgait serve: the 3D view did not start ({type(error).__name__}: {error}); serving "
+                      "without it", file=sys.stderr, flush=True)
+                await asyncio.to_thread(view.close)
+                view = None
         holder["viewer"] = view
         app.state.viewer = view
         try:

@@ -49,9 +49,9 @@ def register_viewer_routes(app: FastAPI, holder: dict, guarded: dict, not_found:
         return json_safe(v.state(points=points) if v is not None else disabled_state())
 
     @app.post("/api/viewer/show", response_model=ViewerState, tags=["viewer"],
-              responses={**guarded, **not_found, **off,
-                         422: err("the body is not a session id, or its log.csv cannot be read")},
-              summary="Show a session in the 3D view: a finished one whole (from its log), the running one live")
+              responses={**guarded, **not_found, **off},
+              summary="Show a session in the 3D view: a finished one whole (from its log), the running one live",
+              description="422 (validation error): the body is not a session id, or its log.csv cannot be read.")
     def viewer_show(body: ViewerShow):
         v = view()
         if v is None:
@@ -96,11 +96,13 @@ def register_viewer_routes(app: FastAPI, holder: dict, guarded: dict, not_found:
 
         offered = ws.scope.get("subprotocols") or []
         protocol = next((p for p in offered if p.startswith("viser-v")), None)
+        options = dict(subprotocols=[protocol] if protocol else None, max_size=MAX_MESSAGE_BYTES,
+                       max_queue=RELAY_QUEUE, compression=None, open_timeout=5.0, close_timeout=CLOSE_TIMEOUT_S)
         try:
-            upstream = await websockets.connect(
-                f"ws://127.0.0.1:{v.port}", subprotocols=[protocol] if protocol else None,
-                max_size=MAX_MESSAGE_BYTES, max_queue=RELAY_QUEUE, compression=None, open_timeout=5.0,
-                close_timeout=CLOSE_TIMEOUT_S, proxy=None)
+            try:  # never through a proxy from the environment (websockets >= 15 would use one)
+                upstream = await websockets.connect(f"ws://127.0.0.1:{v.port}", proxy=None, **options)
+            except TypeError:  # websockets < 15: no proxy support, nor the need
+                upstream = await websockets.connect(f"ws://127.0.0.1:{v.port}", **options)
         except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException):
             await ws.close(code=1011, reason="the 3D view is not reachable")
             return

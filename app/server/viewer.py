@@ -238,7 +238,9 @@ class ViewerService:
         self.nodes: dict[str, Any] = {}
 
     # ------------------------------------------------------------------------ lifecycle
-    def start(self) -> None:
+    def start(self, poll: bool = True) -> None:
+        """Start viser and (``poll``) the thread that keeps the scene live; tests call
+        :meth:`poll_once` themselves with ``poll=False``."""
         import viser
         from viser import _messages
 
@@ -259,8 +261,9 @@ class ViewerService:
         self.server = server
         self.port = server.get_port()
         self._build_scene()
-        self._thread = threading.Thread(target=self._run, name="airgait-viewer", daemon=True)
-        self._thread.start()
+        if poll:
+            self._thread = threading.Thread(target=self._run, name="airgait-viewer", daemon=True)
+            self._thread.start()
 
     def close(self) -> None:
         self._stop.set()

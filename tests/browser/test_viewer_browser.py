@@ -1,0 +1,85 @@
+"""The 3D view in a real browser: viser's client through the app's relay, signed in and not.
+
+Asserted on data, not pixels: the client's own scene tree (viser exposes it as
+``window.__viserSceneTree`` for end-to-end tests), the websocket frames the page receives
+(Playwright's websocket events), and the server's view state (GET /api/viewer/state).
+"""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+
+from tests.browser.conftest import TOKEN, shot
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+SCENE = ("/orthosis/pelvis", "/orthosis/thigh", "/orthosis/shank", "/reference/thigh", "/muscles",
+         "/paths/reference", "/paths/measured")
+
+
+def _state(dashboard) -> dict:
+    return httpx.get(dashboard.base + "/api/viewer/state", headers=AUTH, timeout=10).json()
+
+
+def test_signed_in_page_shows_the_live_leg(signed_in, dashboard):
+    page = signed_in
+    frames: list[float] = []
+    sockets: list[str] = []
+
+    def on_socket(ws):
+        sockets.append(ws.url)
+        if ws.url.endswith("/viewer/ws"):
+            ws.on("framereceived", lambda _: frames.append(time.monotonic()))
+
+    page.on("websocket", on_socket)
+    # The URL the dashboard embeds (static/js/viewer.js), opened in the page's own origin.
+    url = page.evaluate("import('/static/js/viewer.js').then(m => m.viewerUrl())")
+    assert url.startswith("/viewer/?websocket=") and "initialCameraPosition=" in url
+    t0 = time.monotonic()
+    response = page.goto(dashboard.base + url)
+    assert response.status == 200
+    page.wait_for_function(
+        f"window.__viserSceneTree && {list(SCENE)!r}.every(k => k in window.__viserSceneTree.getState())",
+        timeout=20000)
+    loaded_s = time.monotonic() - t0
+    assert any(u.endswith("/viewer/ws") for u in sockets)
+    state = _state(dashboard)
+    assert state["clients"] >= 1 and state["relay"]["open"] >= 1  # the client is connected, through the relay
+    # A session: the page receives the scene's updates live.
+    r = httpx.post(dashboard.base + "/api/sessions", headers=AUTH, timeout=10,
+                   json={"trajectory": {"kind": "sine", "frequency_hz": 0.5}, "duration_s": 5.0})
+    assert r.status_code == 201, r.text
+    deadline = time.monotonic() + 20
+    while _state(dashboard)["mode"] != "live" or not _state(dashboard)["seq"]:
+        assert time.monotonic() < deadline, "the view never went live"
+        page.wait_for_timeout(100)  # (the sync API delivers the page's events only while it waits)
+    page.wait_for_timeout(500)
+    start, t_start = len(frames), time.monotonic()
+    page.wait_for_timeout(2000)
+    rate = (len(frames) - start) / (time.monotonic() - t_start)
+    shot(page, "viewer-live")
+    print(f"viewer: page loaded and scene complete in {loaded_s:.2f} s; {rate:.1f} scene frames/s reached the page")
+    assert rate >= 20.0, rate  # the issue: updated live, >= 20 Hz in the browser
+    assert page.js_errors == []
+
+
+def test_token_less_browser_gets_neither_page_nor_websocket(page, dashboard):
+    sockets: list[str] = []
+    page.on("websocket", lambda ws: sockets.append(ws.url))
+    response = page.goto(dashboard.base + f"/viewer/?websocket=ws://127.0.0.1:{dashboard.port}/viewer/ws")
+    assert response.status == 401
+    time.sleep(0.5)
+    assert sockets == []
+    assert page.evaluate("typeof window.__viserSceneTree") == "undefined"
+    # The page's own attempt at the relay, token-less, is refused before any scene message.
+    outcome = page.evaluate(
+        """() => new Promise(resolve => {
+             const ws = new WebSocket(`ws://${location.host}/viewer/ws`, ['viser-v0']);
+             let got = 0;
+             ws.onmessage = () => { got += 1; };
+             ws.onopen = () => resolve('open');
+             ws.onclose = () => resolve(`closed:${got}`);
+             setTimeout(() => resolve('timeout'), 5000);
+           })""")
+    assert outcome == "closed:0"
