@@ -270,6 +270,8 @@ def test_token_less_sees_neither_page_nor_websocket(server):
     assert httpx.get(server.base + "/viewer/?websocket=x").status_code == 401
     assert httpx.get(server.base + "/api/viewer/state").status_code == 401
     assert httpx.get(server.base + "/viewer/", headers={"Authorization": "Bearer wrong"}).status_code == 401
+    # With the token but under another host name (DNS rebinding): refused as for /api.
+    assert httpx.get(server.base + "/viewer/", headers={**AUTH, "Host": "evil.example"}).status_code == 400
 
     async def refused(headers):
         with pytest.raises(websockets.exceptions.InvalidStatus) as err:
@@ -295,6 +297,7 @@ def test_viser_listens_on_loopback_only(client):
 def test_relay_passes_the_scene(server, client):
     async def receive(seconds: float):
         names, frames = set(), 0
+        kinds = set()
         async with websockets.connect(f"ws://127.0.0.1:{server.port}/viewer/ws", additional_headers=AUTH,
                                       subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=5) as ws:
             assert ws.subprotocol == SUBPROTOCOL
@@ -305,11 +308,20 @@ def test_relay_passes_the_scene(server, client):
                 except asyncio.TimeoutError:
                     continue
                 frames += 1
-                names |= {m.get("name") for m in decode_viser(frame) if isinstance(m, dict)}
-        return frames, names
+                messages = [m for m in decode_viser(frame) if isinstance(m, dict)]
+                names |= {m.get("name") for m in messages}
+                kinds |= {m.get("type") for m in messages}
+        return frames, names, kinds
 
     before = client.get("/api/viewer/state").json()["relay"]
-    frames, names = asyncio.run(receive(5.0))
+    frames, names, kinds = asyncio.run(receive(5.0))
+    # No GUI control in it: no message that creates a GUI component, panel or modal.
+    from viser import _messages
+
+    gui = [k for k in kinds if isinstance(getattr(_messages, k or "", None), type) and issubclass(
+        getattr(_messages, k), (_messages._CreateGuiComponentMessage, _messages.GuiPanelMessage,
+                                _messages.GuiModalMessage))]
+    assert gui == [] and "LineSegmentsMessage" in kinds and "CylinderMessage" in kinds
     assert frames >= 1
     assert {"/orthosis/pelvis", "/orthosis/thigh", "/orthosis/shank", "/reference/thigh", "/reference/shank",
             "/muscles", "/paths/reference", "/paths/measured"} <= names
