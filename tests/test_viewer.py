@@ -8,7 +8,6 @@ decoded off the relayed websocket; the listening socket read from /proc/net/tcp.
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
 from pathlib import Path
@@ -18,6 +17,7 @@ import pytest
 
 httpx = pytest.importorskip("httpx")
 websockets = pytest.importorskip("websockets")
+ws_client = pytest.importorskip("websockets.sync.client")
 viser = pytest.importorskip("viser")
 
 from serverproc import TOKEN, ServerProcess, wait_status  # noqa: E402
@@ -273,16 +273,16 @@ def test_token_less_sees_neither_page_nor_websocket(server):
     # With the token but under another host name (DNS rebinding): refused as for /api.
     assert httpx.get(server.base + "/viewer/", headers={**AUTH, "Host": "evil.example"}).status_code == 400
 
-    async def refused(headers):
+    def refused(headers):
         with pytest.raises(websockets.exceptions.InvalidStatus) as err:
-            async with websockets.connect(f"ws://127.0.0.1:{server.port}/viewer/ws", additional_headers=headers,
-                                          subprotocols=[SUBPROTOCOL], open_timeout=5):
+            with ws_client.connect(f"ws://127.0.0.1:{server.port}/viewer/ws", additional_headers=headers,
+                                   subprotocols=[SUBPROTOCOL], open_timeout=5):
                 pass
         return err.value.response.status_code
 
-    assert asyncio.run(refused({})) in (401, 403)
+    assert refused({}) in (401, 403)
     # The token from another site's page (cross-site websocket hijacking) is refused too.
-    assert asyncio.run(refused({**AUTH, "Origin": "http://evil.example"})) == 403
+    assert refused({**AUTH, "Origin": "http://evil.example"}) == 403
     page = httpx.get(server.base + "/viewer/", headers=AUTH)
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
     assert b"<title>Viser</title>" in page.content
@@ -295,17 +295,16 @@ def test_viser_listens_on_loopback_only(client):
 
 
 def test_relay_passes_the_scene(server, client):
-    async def receive(seconds: float):
-        names, frames = set(), 0
-        kinds = set()
-        async with websockets.connect(f"ws://127.0.0.1:{server.port}/viewer/ws", additional_headers=AUTH,
-                                      subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=5) as ws:
+    def receive(seconds: float):
+        names, kinds, frames = set(), set(), 0
+        with ws_client.connect(f"ws://127.0.0.1:{server.port}/viewer/ws", additional_headers=AUTH,
+                               subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=5) as ws:
             assert ws.subprotocol == SUBPROTOCOL
             end = time.monotonic() + seconds
             while time.monotonic() < end and "/paths/measured" not in names:
                 try:
-                    frame = await asyncio.wait_for(ws.recv(), 0.5)
-                except asyncio.TimeoutError:
+                    frame = ws.recv(timeout=0.5)
+                except TimeoutError:
                     continue
                 frames += 1
                 messages = [m for m in decode_viser(frame) if isinstance(m, dict)]
@@ -314,7 +313,7 @@ def test_relay_passes_the_scene(server, client):
         return frames, names, kinds
 
     before = client.get("/api/viewer/state").json()["relay"]
-    frames, names, kinds = asyncio.run(receive(5.0))
+    frames, names, kinds = receive(5.0)
     # No GUI control in it: no message that creates a GUI component, panel or modal.
     from viser import _messages
 

@@ -309,7 +309,9 @@ class ViewerService:
         handle = self.nodes[node]
         handle.wxyz = wxyz
         handle.position = centre
-        handle.height = max(length, 1e-6)
+        length = max(length, 1e-6)
+        if abs(handle.height - length) > 1e-9:  # a link's length is constant: sent once
+            handle.height = length
 
     def _draw_pose(self) -> None:
         p = self.pose

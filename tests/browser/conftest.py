@@ -96,8 +96,12 @@ def dashboard(tmp_path_factory):
         server.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
+    """One chromium per browser-test module. Not per session: Playwright's sync API keeps an
+    asyncio loop running in the main thread while it is started, and every later test that calls
+    asyncio.run() (websocket clients, raw ASGI calls) would fail with "cannot be called from a
+    running event loop"."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
