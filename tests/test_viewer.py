@@ -171,12 +171,22 @@ def test_service_scene_follows_records_bounded_and_resets(params):
 
         assert _messages.ShareUrlRequest not in svc.server._websock_server._incoming_handlers
         assert svc.server.request_share_url() is None
-        for seq in range(80):
+        # Unwatched, the state moves on and viser is left alone.
+        for seq in range(10):
+            mgr.record = _record(1, seq, seq * 0.03)
+            assert svc.poll_once()
+        assert svc.update_count == 10 and svc.drawn_count == 0
+        watcher = ws_client.connect(f"ws://127.0.0.1:{svc.port}", subprotocols=[SUBPROTOCOL], max_size=None)
+        deadline = time.monotonic() + 5
+        while not svc.watched() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for seq in range(10, 80):
             mgr.record = _record(1, seq, seq * 0.03)
             assert svc.poll_once()
             assert not svc.poll_once()  # the same loop state: no update
         state = svc.state(points=True)
         assert state["mode"] == "live" and state["session_id"] == "s1" and state["update_count"] == 80
+        assert state["drawn_count"] >= 70
         assert state["paths"]["points"] == 50  # the ring's bound
         rec = mgr.record
         measured = svc.nodes["path_measured"].points
@@ -203,6 +213,7 @@ def test_service_scene_follows_records_bounded_and_resets(params):
         # A pending session (no loop state yet) draws nothing.
         mgr.record = _record(3, 0, 0.0, status="pending")
         assert not svc.poll_once()
+        watcher.close()
     finally:
         svc.close()
 

@@ -267,7 +267,8 @@ class ViewerState(BaseModel):
     time_s: float | None = Field(description="the loop time of the state shown")
     seq: int | None
     phase: str | None
-    update_count: int = Field(description="scene updates so far")
+    update_count: int = Field(description="states the scene took so far (live: new loop states)")
+    drawn_count: int = Field(description="of them (and redraws) pushed to viser: only while a client watches")
     updates_per_s: float = Field(description="scene updates per second over the last 2 s")
     clients: int = Field(description="viser clients connected (through the relay)")
     relay: ViewerRelay

@@ -228,7 +228,8 @@ class ViewerService:
         self.record: dict[str, Any] = {}
         self.pose = {"hip_rad": math.pi / 2, "knee_rad": 0.0, "hip_ref_rad": math.pi / 2, "knee_ref_rad": 0.0}
         self.pressures_mpa = [0.0] * len(MUSCLE_NAMES)
-        self.update_count = 0
+        self.update_count = 0  # states taken (live: new loop states; finished: shows)
+        self.drawn_count = 0  # of them (and redraws) pushed to viser
         self._update_times: deque = deque(maxlen=256)
         self._last_seq: float | None = None
         self._shown_live_no: int | None = None
@@ -261,6 +262,7 @@ class ViewerService:
         self.server = server
         self.port = server.get_port()
         self._build_scene()
+        server.on_client_connect(self.redraw)
         if poll:
             self._thread = threading.Thread(target=self._run, name="airgait-viewer", daemon=True)
             self._thread.start()
@@ -341,9 +343,36 @@ class ViewerService:
             handle.points = seg
             handle.visible = True
 
-    def _updated(self) -> None:
+    def watched(self) -> bool:
+        """Whether a client is connected to viser (through the relay)."""
+        try:
+            return bool(self.server._websock_server._live_connections)
+        except AttributeError:  # another viser: draw always
+            return True
+
+    def _draw(self, force: bool = False) -> None:
+        """Push the state to viser's scene, and count the update.
+
+        Unwatched (no client), the state moves on but viser is left alone: its updates cost the
+        server process ~2 ms each, for nobody. A client that connects gets the scene redrawn
+        (:meth:`redraw`, on viser's connect callback) and every update after."""
+        if force or self.watched():
+            # One atomic group: the client applies pose and paths together, and viser wakes its
+            # event loop once per update instead of once per property.
+            with self.server.atomic():
+                self._draw_pose()
+                self._draw_paths()
+            self.drawn_count += 1
         self.update_count += 1
         self._update_times.append(time.monotonic())
+
+    def redraw(self, *_args) -> None:
+        with self._lock:
+            if self.server is not None:
+                with self.server.atomic():
+                    self._draw_pose()
+                    self._draw_paths()
+                self.drawn_count += 1
 
     # ----------------------------------------------------------------------------- live
     def _run(self) -> None:
@@ -386,9 +415,7 @@ class ViewerService:
             measured = ankle_position_m(self.geometry.links, self.pose["hip_rad"], self.pose["knee_rad"])
             reference = ankle_position_m(self.geometry.links, self.pose["hip_ref_rad"], self.pose["knee_ref_rad"])
             self._paths.append(float(rec["time_s"]), measured, reference)
-            self._draw_pose()
-            self._draw_paths()
-            self._updated()
+            self._draw()
         return True
 
     def _start_live(self, rec: dict, session_no: int) -> None:
@@ -455,9 +482,7 @@ class ViewerService:
             self.record = {"session_id": session_id, "time_s": float(t[last]), "phase": None,
                            "seq": None}
             self._last_seq = None
-            self._draw_pose()
-            self._draw_paths()
-            self._updated()
+            self._draw(force=True)
         return self.state()
 
     # ---------------------------------------------------------------------------- state
@@ -483,7 +508,8 @@ class ViewerService:
                 "time_s": self.record.get("time_s"),
                 "seq": int(self.record["seq"]) if self.record.get("seq") is not None else None,
                 "phase": self.record.get("phase"),
-                "update_count": self.update_count, "updates_per_s": self.updates_per_s(),
+                "update_count": self.update_count, "drawn_count": self.drawn_count,
+                "updates_per_s": self.updates_per_s(),
                 "clients": len(self.server.get_clients()) if self.server is not None else 0,
                 "relay": dict(self.relay),
                 "pose": {**p, "knee_m": list(j["knee"]), "ankle_m": list(j["ankle"]),
@@ -504,7 +530,8 @@ class ViewerService:
 
 def disabled_state() -> dict:
     return {"enabled": False, "host": VIEWER_HOST, "port": None, "mode": "off", "session_id": None,
-            "time_s": None, "seq": None, "phase": None, "update_count": 0, "updates_per_s": 0.0, "clients": 0,
+            "time_s": None, "seq": None, "phase": None, "update_count": 0, "drawn_count": 0, "updates_per_s": 0.0,
+            "clients": 0,
             "relay": {"connections": 0, "open": 0, "to_browser_messages": 0, "to_browser_bytes": 0,
                       "from_browser_messages": 0},
             "pose": None, "muscles": [], "paths": None, "nodes": []}
