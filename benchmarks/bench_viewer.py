@@ -98,7 +98,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as folder, ServerProcess(Path(folder) / "sessions") as server:
         r = asyncio.run(run(server, args.duration))
     print(f"scene updates: median {r['scene_updates_per_s_median']:.1f}/s, lowest sample "
-          f"{r['scene_updates_per_s_min']:.1f}/s (poll at 30 Hz; the issue asks >= 20 in the browser)")
+          f"{r['scene_updates_per_s_min']:.1f}/s (poll at 40 Hz; the issue asks >= 20 in the browser)")
     print(f"frames: {r['relay_frames_per_s']:.1f}/s through the relay, {r['direct_frames_per_s']:.1f}/s direct")
     print(f"latency viser -> client p50: {r['relay_latency_p50_ms']:.2f} ms relayed, {r['direct_latency_p50_ms']:.2f} ms "
           f"direct: the relay adds {r['relay_added_latency_p50_ms']:.2f} ms (relayed p99 {r['relay_latency_p99_ms']:.2f} ms)")

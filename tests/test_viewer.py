@@ -364,7 +364,7 @@ def test_scene_follows_the_running_session(client, server, finished, params):
         np.testing.assert_allclose(pose["ankle_m"], ankle_position_m(params.links, pose["hip_rad"], pose["knee_rad"]),
                                    atol=1e-12)
         # ... and a fresh one: the session's live state, read just after, is at most one poll period
-        # (33 ms) plus the two requests' time ahead.
+        # (25 ms) plus the two requests' time ahead.
         if live.get("live"):
             assert 0.0 <= live["live"]["time_s"] - s["time_s"] < 0.3
     # Path points grow at >= 20 Hz while it runs (the issue's live rate).

@@ -48,8 +48,8 @@ from controller.model.geometry import MuscleGeometry
 from controller.model.kinematics import ankle_position_m, knee_position_m
 from controller.model.params import OrthosisParams
 
-POLL_HZ = 30.0
-LIVE_POINTS = 600  # 20 s of polled states at 30 Hz
+POLL_HZ = 40.0  # above the 20 Hz with room for a loaded machine's missed ticks
+LIVE_POINTS = 800  # 20 s of polled states at 40 Hz
 MAX_FINISHED_POINTS = 20000
 DASHES_PER_CYCLE = 24  # even: the dash pattern repeats with the period
 DEFAULT_DASH_S = 0.05  # when the period is not known
