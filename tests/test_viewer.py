@@ -23,7 +23,7 @@ viser = pytest.importorskip("viser")
 from serverproc import TOKEN, ServerProcess, wait_status  # noqa: E402
 
 from app.server.viewer import (  # noqa: E402
-    DASHES_PER_CYCLE, LegGeometry, ViewerError, ViewerService, dash_mask, pressure_rgb, read_log_paths,
+    DASHES_PER_CYCLE, POLL_HZ, LegGeometry, ViewerError, ViewerService, dash_mask, pressure_rgb, read_log_paths,
     segment_pose, to_scene)
 from controller.model.facts import MUSCLE_NAMES  # noqa: E402
 from controller.model.geometry import MuscleGeometry  # noqa: E402
@@ -265,9 +265,10 @@ def finished(client):
     samples = []
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
+        t_before = time.monotonic()
         state = client.get("/api/viewer/state").json()
         live = client.get(f"/api/sessions/{sid}").json()
-        samples.append((time.monotonic(), state, live))
+        samples.append((t_before, state, live, time.monotonic()))
         if live["status"] in ("completed", "stopped", "aborted"):
             break
         time.sleep(0.1)
@@ -347,14 +348,14 @@ def test_relay_passes_the_scene(server, client):
 def test_scene_follows_the_running_session(client, server, finished, params):
     sid, samples = finished
     log = read_log(server.sessions_dir / sid)
-    running = [(t, s, live) for t, s, live in samples
+    running = [(t, s, live, t_after) for t, s, live, t_after in samples
                if s["session_id"] == sid and s["mode"] == "live" and live["status"] != "pending" and s["seq"]]
     assert len(running) >= 10
-    times = np.array([s["time_s"] for _, s, _ in running])
-    hips = np.array([s["pose"]["hip_rad"] for _, s, _ in running])
+    times = np.array([s["time_s"] for _, s, _, _ in running])
+    hips = np.array([s["pose"]["hip_rad"] for _, s, _, _ in running])
     assert np.all(np.diff(times) >= 0) and np.ptp(hips) > 0.1  # the leg moves
     log_t = log.time_s
-    for _, s, live in running:
+    for t_before, s, live, t_after in running:
         pose = s["pose"]
         # The state shown is a loop state of the log (the log keeps 9 significant digits).
         i = int(np.argmin(np.abs(log_t - s["time_s"])))
@@ -363,12 +364,13 @@ def test_scene_follows_the_running_session(client, server, finished, params):
             assert abs(log[key][i] - pose[key]) < 1e-6, key
         np.testing.assert_allclose(pose["ankle_m"], ankle_position_m(params.links, pose["hip_rad"], pose["knee_rad"]),
                                    atol=1e-12)
-        # ... and a fresh one: the session's live state, read just after, is at most one poll period
-        # (25 ms) plus the two requests' time ahead.
+        # ... and a fresh one: the session's live state, read just after, is ahead of it by at most
+        # the two requests' time (the simulator runs in real time) and one poll period (25 ms), with
+        # a period again for the poll thread's jitter and a loop period (5 ms).
         if live.get("live"):
-            assert 0.0 <= live["live"]["time_s"] - s["time_s"] < 0.3
+            assert 0.0 <= live["live"]["time_s"] - s["time_s"] <= (t_after - t_before) + 2 / POLL_HZ + 0.005 + 0.01
     # Path points grow at >= 20 Hz while it runs (the issue's live rate).
-    (t0, s0, _), (t1, s1, _) = running[0], running[-1]
+    (t0, s0, _, _), (t1, s1, _, _) = running[0], running[-1]
     if s1["paths"]["points"] < s1["paths"]["capacity"]:
         rate = (s1["paths"]["points"] - s0["paths"]["points"]) / (t1 - t0)
         assert rate >= 20.0, rate
