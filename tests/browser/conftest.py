@@ -98,9 +98,10 @@ def dashboard(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    # Per module, not per session: Playwright's sync API keeps an asyncio loop running in the main
-    # thread while it lives, and the test modules after tests/browser/ that call asyncio.run()
-    # (tests/test_server_api.py's raw ASGI requests) fail under a session-wide one.
+    """One chromium per browser-test module. Not per session: Playwright's sync API keeps an
+    asyncio loop running in the main thread while it is started, and every later test that calls
+    asyncio.run() (websocket clients, raw ASGI calls) would fail with "cannot be called from a
+    running event loop"."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
