@@ -307,9 +307,10 @@ def _noise_stop_bound(excess: np.ndarray, delta: np.ndarray, tolerance: float, s
     gap = tolerance - (excess + delta)  # (m, 2)
     if sigma <= 0.0:
         return math.inf if np.any(gap <= 0.0) else 0.0
-    from scipy.special import ndtr
-
-    return float(cycles_left * ndtr(-gap / sigma).sum())
+    # Q(g / sigma) = erfc(g / (sigma sqrt 2)) / 2, with the standard library's erfc: importing
+    # scipy.special for it would cost a third of a second of every session's start.
+    scale = 1.0 / (sigma * math.sqrt(2.0))
+    return float(cycles_left * sum(0.5 * math.erfc(g * scale) for g in gap.ravel().tolist()))
 
 
 def _envelope(excess: np.ndarray, k: int, m: int) -> tuple[np.ndarray, np.ndarray]:
