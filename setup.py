@@ -19,7 +19,7 @@ from setuptools import setup
 from setuptools.command.build_ext import build_ext
 
 KERNELS = ["controller/model/geometry_kernel.py", "controller/model/pam_kernel.py", "controller/sim/kernel.py"]
-C_FLAGS = ["-O2", "-ffp-contract=off", "-fno-fast-math"]
+C_FLAGS = ["-O3", "-ffp-contract=off", "-fno-fast-math"]
 
 
 class OptionalBuildExt(build_ext):
@@ -66,7 +66,7 @@ def extensions() -> list:
         print("airgait: Cython not available; the pure-Python kernel will run (slower, same results)",
               file=sys.stderr)
         return []
-    modules = [Extension(path[:-3].replace("/", "."), [path], extra_compile_args=C_FLAGS) for path in KERNELS]
+    modules = [Extension(path[:-3].replace("/", "."), [path], extra_compile_args=C_FLAGS, libraries=["m"]) for path in KERNELS]
     try:
         return cythonize(modules, language_level=3, quiet=True, compiler_directives={
             "boundscheck": False, "wraparound": False, "initializedcheck": False, "cdivision": True,

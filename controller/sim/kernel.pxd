@@ -10,7 +10,7 @@ cdef Py_ssize_t P_KA, P_KB, P_KC, P_KG1, P_KG2, P_LO1, P_HI1, P_LO2, P_HI2, P_RK
 cdef Py_ssize_t S_Q1, S_Q2, S_V1, S_V2, S_P, S_PM, S_G
 
 @cython.locals(e=double, t=double)
-cpdef double smooth_sign(double x) noexcept nogil
+cdef inline double smooth_sign(double x) noexcept nogil
 
 @cython.locals(c1=double, s1=double, c2=double, s2=double, c12=double, s12=double, t1=double, t2=double,
                a1=double, a2=double, a3=double, a4=double, a5=double, a6=double, a7=double, a8=double,
@@ -21,10 +21,10 @@ cpdef (double, double, double, double) accel(const double[::1] par, const double
                                             double q1, double q2, double v1, double v2) noexcept nogil
 
 @cython.locals(into1=bint, into2=bint, y1=double, y2=double)
-cpdef int held_case(bint lo1, bint hi1, bint lo2, bint hi2, double x1, double x2, double m11, double m12,
+cdef inline int held_case(bint lo1, bint hi1, bint lo2, bint hi2, double x1, double x2, double m11, double m12,
                    double m22) noexcept nogil
 
-cpdef (double, double) held_apply(int case, double z1, double z2, double m11, double m12, double m22) noexcept nogil
+cdef inline (double, double) held_apply(int case, double z1, double z2, double m11, double m12, double m22) noexcept nogil
 
 @cython.locals(dt=double, h=double, q1=double, q2=double, v1=double, v2=double, rk4=bint, lo1=double,
                hi1=double, lo2=double, hi2=double, i=Py_ssize_t, e=double,
