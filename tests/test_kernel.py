@@ -145,6 +145,36 @@ def test_batch_replay_is_the_same_compiled_and_pure(params, pure, monkeypatch):
     assert np.abs(compiled.pressure_mpa - python.pressure_mpa).max() <= PURE_TOL
 
 
+def test_whole_replay_in_the_kernel_is_the_same_compiled_and_pure(params, pure, monkeypatch):
+    """Without dead times the compiled BatchPlant replays in one kernel call (replay_batch); the
+    same function as plain Python, and the period-by-period path, give the same numbers."""
+    _, ker = pure
+    specs = ["", EFFECTS, "extra_mass:thigh=1,pneumatic_lag=0.08,supply_limit=0.3"]
+    stacked = PlantModel.stack([PlantModel.build(params, parse_effects([s] if s else [])) for s in specs])
+    t = np.arange(60) * 0.005
+    cmd = np.stack([0.2 + 0.15 * np.sin(2 * np.pi * f * t) for f in (0.7, 1.1, 0.4, 0.9, 1.3, 0.5)], axis=-1)
+    plant = BatchPlant(stacked, 0.005)
+    whole = plant.replay(cmd, 1.5, 0.6)
+    monkeypatch.setattr(plant_module, "kernel", ker)
+    periods = BatchPlant(stacked, 0.005).replay(cmd, 1.5, 0.6)
+    for name in ("hip_rad", "knee_rad", "pressure_mpa"):
+        assert np.abs(getattr(whole, name) - getattr(periods, name)).max() <= PURE_TOL, name
+    # replay_batch itself as plain Python, on the same inputs as the compiled call
+    b, n = stacked.size, cmd.shape[0]
+    outs = []
+    for module in (kernel, ker):
+        x = np.zeros((b, kernel.STATE_SIZE))
+        x[:, :2] = 1.5, 0.6
+        x[:, kernel.STATE_PRESSURE:kernel.STATE_PRESSURE + 6] = np.minimum(cmd[0], 0.3)
+        q, p = np.empty((b, n, 2)), np.empty((b, n, 6))
+        module.replay_batch(plant._par, plant._rows, x, np.empty((b, 6)), cmd,
+                            np.ascontiguousarray(np.asarray(stacked.supply_mpa, dtype=float)), plant.substeps, q, p)
+        outs.append((q, p, x))
+    for a, c in zip(*outs):
+        assert np.abs(a - c).max() <= PURE_TOL
+    assert np.all(outs[0][1] <= 0.5 + 1e-12) and outs[0][1][2].max() <= 0.3  # the supply caps the inputs
+
+
 # ============================================================ 2. kernel == readable reference plant
 def held_joints(on_stop, x, mass):
     """Which joints the stops hold for a joint vector ``x``: ``on_stop[j]`` is -1 / +1 for joint

@@ -44,6 +44,11 @@ cdef class Rig:
 cpdef void step_batch(const double[:, ::1] par, const double[::1] rows, double[:, ::1] x,
                       const double[:, ::1] u, Py_ssize_t n) noexcept nogil
 
+@cython.locals(b=Py_ssize_t, k=Py_ssize_t, i=Py_ssize_t, cap=double, value=double)
+cpdef void replay_batch(const double[:, ::1] par, const double[::1] rows, double[:, ::1] x, double[:, ::1] u,
+                        const double[:, ::1] commands, const double[::1] supply, Py_ssize_t n,
+                        double[:, :, ::1] out_q, double[:, :, ::1] out_p) noexcept nogil
+
 @cython.locals(row=list, i=Py_ssize_t, j=Py_ssize_t)
 cpdef list pack_numbers(dt_s, lag_step, lag_half_step, hysteresis_n, force_factor, damping, stiffness, coulomb,
                         rigid_body, end_stops, rk4, pam)

@@ -283,3 +283,22 @@ def step_batch(par, rows, x, u, n):
     """:func:`step` for every variant ``b``: rows ``par[b]``, ``x[b]``, ``u[b]`` of 2-D arrays."""
     for b in range(x.shape[0]):
         step(par[b], rows, x[b], u[b], n)
+
+
+def replay_batch(par, rows, x, u, commands, supply, n, out_q, out_p):
+    """A whole open-loop replay of every variant in one call (no per-period work in Python):
+    for each control period ``k`` of ``commands`` (K, 6), record the variant's angles into
+    ``out_q[b, k]`` and regulator outputs into ``out_p[b, k]``, then :func:`step` it ``n`` times
+    with the regulator inputs ``commands[k]`` capped by its supply ``supply[b]`` (no dead time:
+    the input is held over the period). ``u`` (B, 6): the inputs' scratch rows. One variant after
+    the other, so that its state stays in the cache over the whole replay."""
+    for b in range(x.shape[0]):
+        cap = supply[b]
+        for k in range(commands.shape[0]):
+            out_q[b, k, 0] = x[b, S_Q1]
+            out_q[b, k, 1] = x[b, S_Q2]
+            for i in range(N_M):
+                out_p[b, k, i] = x[b, S_P + i]
+                value = commands[k, i]
+                u[b, i] = value if value < cap else cap
+            step(par[b], rows, x[b], u[b], n)

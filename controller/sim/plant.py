@@ -372,6 +372,25 @@ class BatchPlant:
             kernel.step(par[b], rows, xs[b], us[b], n)
         x[:] = xs
 
+    def _replay_periods(self, x, cmd, p0, supply, dead, has_delay, out_q, out_p) -> None:
+        """:meth:`replay` period by period from Python: with dead times (the input may change
+        within a period), or on the kernel as plain Python."""
+        period, dt, substeps, n = self.control_period_s, self.dt_s, self.substeps, cmd.shape[0]
+        p = kernel.STATE_PRESSURE
+        muscle = np.arange(N_MUSCLES)
+        for k in range(n):
+            out_q[:, k, :] = x[:, :2]
+            out_p[:, k, :] = x[:, p:p + N_MUSCLES]
+            if has_delay:  # per-variant dead time: the input may change within the period
+                t = (k * substeps + np.arange(substeps)) * dt  # the period's plant steps
+                j = np.floor((t[:, None, None] - dead[None]) / period + 1e-9).astype(int)  # (S, B, 6)
+                held = np.where(j < 0, p0[muscle], cmd[np.clip(j, 0, n - 1), muscle])
+                u_steps = np.minimum(held, supply[None])
+                for s in range(substeps):
+                    self._step(x, np.ascontiguousarray(u_steps[s]), 1)
+            else:
+                self._step(x, np.ascontiguousarray(np.minimum(cmd[k][None, :], supply)), substeps)
+
     def replay(self, commands_mpa: np.ndarray, hip_rad: float, knee_rad: float, hip_rad_s: float = 0.0,
                knee_rad_s: float = 0.0, pressure_mpa: Sequence[float] | None = None) -> BatchResult:
         """Play a sequence of commands (N, 6), one per control period, open loop.
@@ -397,20 +416,12 @@ class BatchPlant:
         off1, off2 = (np.asarray(o) * ones for o in m.sensor_offset_rad)
         out_q = np.empty((b, n, 2))
         out_p = np.empty((b, n, N_MUSCLES))
-        period, dt, substeps = self.control_period_s, self.dt_s, self.substeps
-        muscle = np.arange(N_MUSCLES)
-        for k in range(n):
-            out_q[:, k, :] = x[:, :2]
-            out_p[:, k, :] = x[:, p:p + N_MUSCLES]
-            if has_delay:  # per-variant dead time: the input may change within the period
-                t = (k * substeps + np.arange(substeps)) * dt  # the period's plant steps
-                j = np.floor((t[:, None, None] - dead[None]) / period + 1e-9).astype(int)  # (S, B, 6)
-                held = np.where(j < 0, p0[muscle], cmd[np.clip(j, 0, n - 1), muscle])
-                u_steps = np.minimum(held, supply[None])
-                for s in range(substeps):
-                    self._step(x, np.ascontiguousarray(u_steps[s]), 1)
-            else:
-                self._step(x, np.ascontiguousarray(np.minimum(cmd[k][None, :], supply)), substeps)
+        period, substeps = self.control_period_s, self.substeps
+        if kernel.COMPILED and not has_delay:  # the whole replay in the kernel, one call
+            kernel.replay_batch(self._par, self._rows, x, np.empty((b, N_MUSCLES)), np.ascontiguousarray(cmd),
+                                np.ascontiguousarray(supply[:, 0]), substeps, out_q, out_p)
+        else:
+            self._replay_periods(x, cmd, p0, supply, dead, has_delay, out_q, out_p)
         time_s = np.arange(n) * period
         return BatchResult(
             time_s=time_s,
