@@ -121,9 +121,9 @@ class Controller(ABC):
         if geometry is not None and ref is not None and self.model.has_effects:
             forces = self.model.commanded_forces_n(forces, geometry.moment_arm_hip_m, geometry.moment_arm_knee_m,
                                                    ref.hip_rad_s, ref.knee_rad_s)
-        inv = self.model.pam.pressure_for_force
-        out = [inv(f, y) for f, y in zip(forces, contraction)]
-        return tuple(p for p, _ in out), tuple(fl for _, fl in out)
+        inv = self.model.pam.scalar.pressure_for_force
+        pressures, flags = zip(*[inv(f, y) for f, y in zip(forces, contraction)])
+        return pressures, flags
 
     def _shortfall(self, forces, pressures, flags, g) -> tuple[float, float]:
         """Wanted minus delivered torque when some muscle is saturated (else exactly zero)."""
@@ -210,37 +210,35 @@ def allocate_forces_saturation(
     torque is out of reach, a muscle at a bound is held back when moving it into its range would
     bring the torque closer to the wanted one (the sign of the least-squares gradient).
     """
-    n = len(lower_n)
     rh, rk = moment_arms_hip_m, moment_arms_knee_m
     t1, t2 = torque_nm
-    base = [min(max(base_n, lower_n[i]), upper_n[i]) for i in range(n)]
+    muscles = list(zip(rh, rk, lower_n, upper_n))  # (hip arm, knee arm, least, greatest force)
     scale = 1e-6 * (1.0 + abs(t1) + abs(t2))
     l1 = l2 = 0.0
-    forces = list(base)
     for _ in range(30):
         free_11 = free_12 = free_22 = 0.0
         g1 = -t1
         g2 = -t2
-        for i in range(n):
-            z = base_n + rh[i] * l1 + rk[i] * l2
-            if z <= lower_n[i]:
-                f = lower_n[i]
-            elif z >= upper_n[i]:
-                f = upper_n[i]
+        forces = []
+        wanted = []  # the unconstrained R + A^T lambda of each muscle
+        for a, b, lo, hi in muscles:
+            z = base_n + a * l1 + b * l2
+            if z <= lo:
+                f = lo
+            elif z >= hi:
+                f = hi
             else:
                 f = z
-                free_11 += rh[i] * rh[i]
-                free_12 += rh[i] * rk[i]
-                free_22 += rk[i] * rk[i]
-            forces[i] = f
-            g1 += rh[i] * f
-            g2 += rk[i] * f
+                free_11 += a * a
+                free_12 += a * b
+                free_22 += b * b
+            forces.append(f)
+            wanted.append(z)
+            g1 += a * f
+            g2 += b * f
         if abs(g1) + abs(g2) <= scale:
-            side = []
-            for i in range(n):
-                z = base_n + rh[i] * l1 + rk[i] * l2
-                side.append(1 if z > upper_n[i] else (-1 if z < lower_n[i] else 0))
-            return tuple(forces), True, tuple(side)
+            side = tuple(1 if z > hi else (-1 if z < lo else 0) for z, (_, _, lo, hi) in zip(wanted, muscles))
+            return tuple(forces), True, side
         det = free_11 * free_22 - free_12 * free_12
         if det <= 1e-14 * (free_11 + free_22 + 1e-30) ** 2:
             break  # the free muscles cannot move the torque in every direction
@@ -290,10 +288,10 @@ class AllocationController(Controller):
     def _allocate(self, torque_nm: tuple[float, float], ref: RefSample):
         """Forces, pressures, flags (saturation included) and the torque shortfall."""
         g = self.model.geometry.at(ref.hip_rad, ref.knee_rad)
-        bounds = [self.model.pam.force_bounds_n(y) for y in g.contraction]
+        bounds = self.model.pam.scalar.force_bounds
+        lower, upper = zip(*[bounds(y) for y in g.contraction])
         rh, rk = g.moment_arm_hip_m, g.moment_arm_knee_m
-        forces, exact, side = allocate_forces_saturation(
-            torque_nm, rh, rk, [b[0] for b in bounds], [b[1] for b in bounds], self.base_force_n)
+        forces, exact, side = allocate_forces_saturation(torque_nm, rh, rk, lower, upper, self.base_force_n)
         pressures, flags = self._pressures(forces, g.contraction, g, ref)
         if any(side):
             flags = tuple(f | (_ABOVE if s > 0 else _BELOW if s < 0 else 0) for f, s in zip(flags, side))

@@ -81,6 +81,13 @@ class PamModel:
     def _scalar(self) -> PamKernel:
         return PamKernel(self.coefficients, self.pressure_min_mpa, self.pressure_max_mpa, self.contraction_max)
 
+    @property
+    def scalar(self) -> PamKernel:
+        """The scalar kernel itself (controller/model/pam_kernel.py: ``force``, ``force_bounds``,
+        ``pressure_for_force`` ... on plain floats): the same functions as this class's scalar
+        methods, without their call in between (the controllers' per-period path)."""
+        return self._scalar
+
     def __getstate__(self) -> dict:  # pickled without the kernel object (rebuilt on use)
         return {k: v for k, v in self.__dict__.items() if k != "_scalar"}
 
