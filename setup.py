@@ -7,7 +7,10 @@ missing or the build fails, the install goes on without them and the same ``.py`
 Python: the same results, slower (docs/simulator.md). ``AIRGAIT_PURE_PYTHON=1`` skips the build.
 
 Floating point stays as the Python version computes it: no -ffast-math, and -ffp-contract=off so
-that the compiler fuses no multiply-add (which would round differently).
+that the compiler fuses no multiply-add (which would round differently). -O3 (inlining, no
+reordering of floating point without -ffast-math) and libm linked by name (-lm: exp and sincos
+bound to glibc's current versions rather than the compatibility wrappers of unversioned
+symbols; the same functions Python's math module calls) are for speed only: the same bits.
 """
 
 from __future__ import annotations
