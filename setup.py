@@ -7,7 +7,10 @@ missing or the build fails, the install goes on without them and the same ``.py`
 Python: the same results, slower (docs/simulator.md). ``AIRGAIT_PURE_PYTHON=1`` skips the build.
 
 Floating point stays as the Python version computes it: no -ffast-math, and -ffp-contract=off so
-that the compiler fuses no multiply-add (which would round differently).
+that the compiler fuses no multiply-add (which would round differently). -O3 (inlining, no
+reordering of floating point without -ffast-math) and libm linked by name (-lm: exp and sincos
+bound to glibc's current versions rather than the compatibility wrappers of unversioned
+symbols; the same functions Python's math module calls) are for speed only: the same bits.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from setuptools import setup
 from setuptools.command.build_ext import build_ext
 
 KERNELS = ["controller/model/geometry_kernel.py", "controller/model/pam_kernel.py", "controller/sim/kernel.py"]
-C_FLAGS = ["-O2", "-ffp-contract=off", "-fno-fast-math"]
+C_FLAGS = ["-O3", "-ffp-contract=off", "-fno-fast-math"]
 
 
 class OptionalBuildExt(build_ext):
@@ -66,7 +69,7 @@ def extensions() -> list:
         print("airgait: Cython not available; the pure-Python kernel will run (slower, same results)",
               file=sys.stderr)
         return []
-    modules = [Extension(path[:-3].replace("/", "."), [path], extra_compile_args=C_FLAGS) for path in KERNELS]
+    modules = [Extension(path[:-3].replace("/", "."), [path], extra_compile_args=C_FLAGS, libraries=["m"]) for path in KERNELS]
     try:
         return cythonize(modules, language_level=3, quiet=True, compiler_directives={
             "boundscheck": False, "wraparound": False, "initializedcheck": False, "cdivision": True,
