@@ -183,7 +183,9 @@ def test_soft_and_emergency_stop(client):
     soft_log = client.get(f"/api/sessions/{sid}/log.csv").text.splitlines()
     phase_i = soft_log[0].split(",").index("phase")
     phases = [line.split(",")[phase_i] for line in soft_log[1:]]
-    assert phases[-1] == "retreat" and len([p for p in phases if p == "retreat"]) <= 2.0 * 200 + 1  # within 2 s
+    retreat = len([p for p in phases if p == "retreat"])
+    # A retreat, not a vent at once: at least the shortest plan (a quarter of 2 s), within 2 s.
+    assert phases[-1] == "retreat" and 0.25 * 2.0 * 200 <= retreat <= 2.0 * 200 + 1
     assert client.post(f"/api/sessions/{sid}/stop").json()["stopped"] is False  # idempotent, not refused
     sid = client.post("/api/sessions", json={"duration_s": 30.0}).json()["id"]
     wait_status(client, sid, ("running",))
@@ -285,6 +287,30 @@ def test_patient_rom_narrower_than_the_orthosis_refuses_what_the_orthosis_allows
     assert client.get("/api/patients/nobody").status_code == 404
     assert [p["id"] for p in client.get("/api/patients").json()] == ["P-0042"]
     assert (sessions_dir / "_patients" / "P-0042.json").exists()
+
+
+def test_patient_defaults_are_validated_like_a_session_and_kept_in_the_patients_range(client):
+    """The usual session settings (the set-up form's starting point): bounded as in a session
+    request, the default swing inside the patient's range, the range around the rest posture."""
+    good = {"trajectory_kind": "sine", "frequency_hz": 0.5, "duration_s": 120.0, "hip_mean_rad": 1.57,
+            "hip_amplitude_rad": 0.2, "knee_mean_rad": 0.4, "knee_amplitude_rad": 0.3,
+            "hip_rom_rad": [1.3, 1.85]}
+    r = client.post("/api/patients", json={"id": "P-defaults", "settings": good})
+    assert r.status_code == 201, r.text
+    assert {k: r.json()["settings"][k] for k in good} == good
+    cases = [
+        ({"frequency_hz": 11.0}, "settings.frequency_hz"),       # above the 10 Hz bound of a session
+        ({"duration_s": 0.0}, "settings.duration_s"),
+        ({"trajectory_kind": "zigzag"}, "settings.trajectory_kind"),
+        ({"hip_amplitude_rad": 0.3}, "settings.hip_amplitude_rad"),  # 1.57 + 0.3 > the patient's 1.85
+        ({"knee_mean_rad": 1.3, "knee_amplitude_rad": 0.0}, "settings.knee_mean_rad"),  # beyond the orthosis's 1.25
+        ({"knee_rom_rad": [0.1, 1.0], "knee_mean_rad": None}, "settings.knee_rom_rad"),  # rest (knee 0) left out
+    ]
+    for change, field in cases:
+        bad = client.patch("/api/patients/P-defaults", json={"settings": change})
+        assert bad.status_code == 422, (change, bad.text)
+        assert bad.json()["detail"][0]["msg"].startswith(field), (change, bad.json())
+    assert client.get("/api/patients/P-defaults").json()["settings"]["frequency_hz"] == 0.5  # unchanged
 
 
 # ---------------------------------------------------------------------------- recordings

@@ -9,7 +9,7 @@ import threading
 import time
 from typing import Any
 
-from controller.model.facts import DEFAULT_FREQUENCY_HZ, JOINT_NAMES
+from controller.model.facts import DEFAULT_FREQUENCY_HZ, HANGING_POSTURE_RAD, JOINT_NAMES
 from controller.model.params import OrthosisParams, ParameterError
 
 from .models import PatientSettings, SessionRequest
@@ -145,7 +145,8 @@ class SessionManager:
             raise ApiError(422, f"settings.params_file: {error}", "settings.params_file") from None
 
     def check_settings(self, settings: PatientSettings) -> None:
-        """A patient's settings: parameters file readable, ranges of motion inside the orthosis's."""
+        """A patient's settings: parameters file readable, ranges of motion inside the orthosis's, the default
+        swing (mean +/- amplitude) inside the patient's range."""
         params, _ = self.base_params(settings)
         for joint, (lo, hi) in zip(JOINT_NAMES, params.joints.rom_rad):
             rom = getattr(settings, f"{joint}_rom_rad")
@@ -158,6 +159,23 @@ class SessionManager:
                 raise ApiError(422, f"settings.{joint}_rom_rad: [{rom[0]}, {rom[1]}] rad reaches beyond the "
                                     f"orthosis's range of motion [{lo}, {hi}] rad (a patient's may only be narrower)",
                                f"settings.{joint}_rom_rad")
+            rest = HANGING_POSTURE_RAD[JOINT_NAMES.index(joint)]
+            if not rom[0] - 1e-9 <= rest <= rom[1] + 1e-9:
+                raise ApiError(422, f"settings.{joint}_rom_rad: [{rom[0]}, {rom[1]}] rad leaves out the rest posture "
+                                    f"({joint} {rest:.4f} rad), where every session starts and ends",
+                               f"settings.{joint}_rom_rad")
+        # The patient's default sine/square swing stays inside their range of motion.
+        for joint, (lo, hi) in zip(JOINT_NAMES, params.joints.rom_rad):
+            rom = getattr(settings, f"{joint}_rom_rad") or (lo, hi)
+            mean, amp = getattr(settings, f"{joint}_mean_rad"), getattr(settings, f"{joint}_amplitude_rad")
+            if mean is None:
+                continue
+            amp = amp or 0.0
+            if mean - amp < rom[0] - 1e-12 or mean + amp > rom[1] + 1e-12:
+                field = f"settings.{joint}_amplitude_rad" if amp and rom[0] <= mean <= rom[1] \
+                    else f"settings.{joint}_mean_rad"
+                raise ApiError(422, f"{field}: the default swing {mean:.3f} +/- {amp:.3f} rad leaves the patient's "
+                                    f"range of motion [{rom[0]:.3f}, {rom[1]:.3f}] rad", field)
 
     def narrowed_params(self, patient: dict | None) -> tuple[OrthosisParams, str | None, PatientSettings | None]:
         settings = PatientSettings.model_validate(patient["settings"]) if patient else None

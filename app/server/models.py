@@ -125,6 +125,15 @@ class PatientSettings(BaseModel):
     controller: Literal[CONTROLLER_NAMES] | None = None
     params_file: str | None = Field(default=None, pattern=ID_PATTERN,
                                     description="a .toml file in the sessions folder's _params/")
+    # The patient's usual session (the dashboard's set-up form starts from them; a request that
+    # names its own values wins). Bounded as in TrajectoryRequest and SessionRequest.
+    trajectory_kind: Literal["sine", "square", "recorded"] | None = None
+    frequency_hz: float | None = Field(default=None, gt=0.0, le=MAX_FREQUENCY_HZ)
+    duration_s: float | None = Field(default=None, gt=0.0, le=MAX_DURATION_S)
+    hip_mean_rad: float | None = Field(default=None, ge=0.0, le=math.pi)
+    hip_amplitude_rad: float | None = Field(default=None, ge=0.0, le=math.pi)
+    knee_mean_rad: float | None = Field(default=None, ge=-math.pi, le=math.pi)
+    knee_amplitude_rad: float | None = Field(default=None, ge=0.0, le=math.pi)
 
 
 class PatientCreate(BaseModel):

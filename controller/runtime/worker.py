@@ -160,7 +160,9 @@ class _StopWatch:
         self.seen_monotonic_s = 0.0
 
     def is_set(self) -> bool:
-        if self.cause is not None:
+        # A soft stop seen (cause "soft") is not a vent-at-once: the retreat runs, and an
+        # emergency stop or the server's death during it still vents at once.
+        if self.cause is not None and self.cause != "soft":
             return True
         flags = self.flags
         if flags[FLAG_STOP]:

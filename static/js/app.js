@@ -1,6 +1,8 @@
 // The dashboard shell: a hash router over the views in ./views/, the stop bar, the alarm.
 // Each view module exports `async mount(el, ctx, params)`, which may return an unmount function.
 import { api } from "./api.js";
+import { connect, dropForTest, stream } from "./stream.js";
+import { emergencyStop, install as installStopBar, rememberDuration, session, softStop } from "./stopbar.js";
 
 const ROUTES = [
   [/^#\/patients$/, "./views/patients.js"],
@@ -27,6 +29,10 @@ export const ctx = {
     el.textContent = message;
   },
   navigate(hash) { if (location.hash === hash) route(); else location.hash = hash; },
+  stream,                            // the live websocket (stream.js)
+  session,                           // the session the stop bar tracks (stopbar.js)
+  softStop, emergencyStop, rememberDuration, dropForTest,
+  plots: {},                         // the uPlot instances of the mounted view, by name (tests read them)
 };
 window.airgait = ctx; // for the browser tests and the curious engineer
 
@@ -38,6 +44,7 @@ async function route() {
   if (typeof unmount === "function") { try { unmount(); } catch (_) { /* ignore */ } }
   unmount = null;
   view.replaceChildren();
+  ctx.plots = {};
   for (const a of document.querySelectorAll("#nav a")) {
     a.toggleAttribute("aria-current", hash.startsWith(a.getAttribute("href")));
   }
@@ -56,6 +63,9 @@ async function route() {
 }
 
 async function start() {
+  // The stop bar first: its buttons work whatever happens to the rest of the page.
+  installStopBar(ctx);
+  connect();
   ctx.setPatient(ctx.patientId);
   try {
     ctx.orthosis = await api.get("/api/orthosis");
@@ -65,6 +75,7 @@ async function start() {
   }
   window.addEventListener("hashchange", route);
   await route();
+  ctx.readyAt = performance.now(); // the first view is on screen (the browser tests read it)
 }
 
 start();

@@ -1,0 +1,217 @@
+// Live: the running session from the websocket /api/live. Hip and knee in the therapist's units
+// (reference red dashed, measured blue, as in the paper's figures), the six pressures (MPa), the
+// phase and the time, plain-language badges (tracking, loop, link, stream), the 3D view.
+// Redraws are throttled to the display (requestAnimationFrame) over a bounded window.
+import { el, toDisplay, units, unitText } from "../forms.js";
+import { MEAS, MUSCLE_COLOURS, MUSCLE_DASH, REF, timePlot } from "../plots.js";
+import { remainingS } from "../stopbar.js";
+import { fmt } from "../units.js";
+import { viewerFrame } from "../viewer.js";
+
+const WINDOW_S = 15;          // seconds shown
+const RMS_WINDOW_S = 5;       // tracking error: running RMS over the last 5 s
+const ACTIVE = new Set(["pending", "approaching", "running", "retreating"]);
+
+// Plain-language thresholds. Tracking: the paper's sine tracks within a few degrees RMS; loop:
+// lateness against the control period; link: round trip against the period too.
+function trackingBadge(rmsHipDeg, rmsKneeDeg) {
+  if (rmsHipDeg === null) return ["info", "Tracking: waiting for data"];
+  const worst = Math.max(rmsHipDeg, rmsKneeDeg);
+  const words = `hip ${fmt(rmsHipDeg, 1)}°, knee ${fmt(rmsKneeDeg, 1)}° RMS over ${RMS_WINDOW_S} s`;
+  if (worst < 3) return ["ok", `Tracking good: ${words}`];
+  if (worst < 8) return ["warn", `Tracking fair: ${words}`];
+  return ["bad", `Tracking poor: ${words}`];
+}
+
+function loopBadge(worstLateS, periodS) {
+  if (worstLateS === null) return ["info", "Loop: waiting for data"];
+  const ms = worstLateS * 1000;
+  if (worstLateS < 0.5 * periodS) return ["ok", `Loop on time (worst ${fmt(ms, 1)} ms late in 2 s)`];
+  if (worstLateS < 2 * periodS) return ["warn", `Loop slightly late (worst ${fmt(ms, 1)} ms in 2 s)`];
+  return ["bad", `Loop late: ${fmt(ms, 1)} ms behind (period ${fmt(periodS * 1000, 0)} ms)`];
+}
+
+export function linkBadge(link, periodS) {
+  if (link === null || link === undefined) return ["ok", "Link: simulator (no network)"];
+  if (!link.connected) return ["bad", "Link: disconnected from the orthosis"];
+  const rtt = link.rtt_ms, p99 = link.rtt_p99_ms;
+  const loss = Number.isFinite(link.state_loss) ? link.state_loss : 0;
+  const parts = [];
+  parts.push(rtt === null || rtt === undefined ? "round trip not measured yet" : `round trip ${fmt(rtt, 1)} ms${p99 !== null && p99 !== undefined ? ` (p99 ${fmt(p99, 1)} ms)` : ""}`);
+  parts.push(`${fmt(loss * 100, 1)} % of state packets lost`);
+  if (link.command_loss !== null && link.command_loss !== undefined) parts.push(`${fmt(link.command_loss * 100, 1)} % of commands lost`);
+  if (link.state_age_ms !== null && link.state_age_ms !== undefined) parts.push(`last state ${fmt(link.state_age_ms, 0)} ms old`);
+  const periodMs = periodS * 1000;
+  const bad = loss > 0.05 || (p99 ?? rtt ?? 0) > 4 * periodMs || (link.state_age_ms ?? 0) > 10 * periodMs;
+  const warn = loss > 0.01 || (p99 ?? rtt ?? 0) > periodMs;
+  return [bad ? "bad" : warn ? "warn" : "ok", `Link ${bad ? "poor" : warn ? "fair" : "good"}: ${parts.join(", ")}`];
+}
+
+function setBadge(node, [level, text]) {
+  if (node.textContent !== text) node.textContent = text;
+  const cls = `badge ${level}`;
+  if (node.className !== cls) node.className = cls;
+}
+
+export async function mount(root, ctx) {
+  const stream = ctx.stream;
+  const session = ctx.session;
+  const periodS = 1 / ctx.orthosis.rate_hz;
+  const status = el("p", { id: "live-status", role: "status", "aria-live": "polite", text: "Waiting for the live stream…" });
+  const badges = {
+    stream: el("span", { id: "badge-stream", class: "badge" }),
+    tracking: el("span", { id: "badge-tracking", class: "badge" }),
+    loop: el("span", { id: "badge-loop", class: "badge" }),
+    link: el("span", { id: "badge-link", class: "badge" }),
+  };
+  const hipBox = el("div", { id: "plot-live-hip", class: "plot" });
+  const kneeBox = el("div", { id: "plot-live-knee", class: "plot" });
+  const pBox = el("div", { id: "plot-live-pressure", class: "plot" });
+  const toSetup = el("a", { href: "#/setup", text: "Set up a new session" });
+  let frame = null;
+  const viewerBox = el("section", { id: "live-viewer", "aria-label": "3D view" }, el("h2", { text: "The leg in 3D" }));
+  try {
+    frame = viewerFrame();
+    viewerBox.append(frame);
+  } catch (error) {
+    viewerBox.append(el("p", { text: `The 3D view is not available: ${error.message}` }));
+  }
+  root.append(el("h1", { text: "Live session" }), status,
+    el("div", { class: "badges", role: "group", "aria-label": "Session health" }, badges.stream, badges.tracking, badges.loop, badges.link),
+    el("div", { class: "live-grid" }, el("div", { class: "live-plots" }, hipBox, kneeBox, pBox), viewerBox), toSetup);
+
+  // The bounded window: plain arrays, trimmed from the front.
+  const buf = { t: [], hipRef: [], hip: [], kneeRef: [], knee: [], p: [[], [], [], [], [], []] };
+  const err = []; // [t, hipErrDeg, kneeErrDeg] for the running RMS
+  const late = []; // [t, lateness_s]
+  let sessionId = null;
+  let lastSeq = -1;
+  let dirty = false;
+  let lastLink = undefined;
+  const stats = { messages: 0, redraws: 0, startedAt: performance.now() };
+  ctx.liveStats = stats;
+
+  const u = unitText();
+  const yLabel = units.mode === "rad" ? "model angle (rad)" : "flexion (°)";
+  const plots = {
+    hip: timePlot(hipBox, { title: "Hip", yLabel, height: 200,
+      series: [{ label: `reference (${u})`, ...REF }, { label: `measured (${u})`, ...MEAS }], data: [[], [], []] }),
+    knee: timePlot(kneeBox, { title: "Knee", yLabel, height: 200,
+      series: [{ label: `reference (${u})`, ...REF }, { label: `measured (${u})`, ...MEAS }], data: [[], [], []] }),
+    pressure: timePlot(pBox, { title: "Commanded pressures", yLabel: "pressure (MPa)", height: 220,
+      yRange: [0, Math.max(0.5, ctx.orthosis.pressure_range_mpa[1])],
+      series: ctx.orthosis.muscles.map((m, i) => ({ label: m.replaceAll("_", " "), stroke: MUSCLE_COLOURS[i], dash: MUSCLE_DASH[i], width: 1.5 })),
+      data: [[], [], [], [], [], [], []] }),
+  };
+  Object.assign(ctx.plots, plots);
+
+  function reset(id) {
+    sessionId = id;
+    lastSeq = -1;
+    for (const k of ["t", "hipRef", "hip", "kneeRef", "knee"]) buf[k].length = 0;
+    for (const a of buf.p) a.length = 0;
+    err.length = 0;
+    late.length = 0;
+    dirty = true;
+  }
+
+  function trim(tNow) {
+    let n = 0;
+    while (n < buf.t.length && buf.t[n] < tNow - WINDOW_S) n++;
+    if (n > 0) {
+      for (const k of ["t", "hipRef", "hip", "kneeRef", "knee"]) buf[k].splice(0, n);
+      for (const a of buf.p) a.splice(0, n);
+    }
+    let e = 0;
+    while (e < err.length && err[e][0] < tNow - RMS_WINDOW_S) e++;
+    if (e) err.splice(0, e);
+    let l = 0;
+    while (l < late.length && late[l][0] < tNow - 2) l++;
+    if (l) late.splice(0, l);
+  }
+
+  function onMessage(kind, m) {
+    if (kind !== "message" || m.type !== "state" || !m.session_id) return;
+    stats.messages += 1;
+    if (m.session_id !== sessionId) reset(m.session_id);
+    if (m.seq === lastSeq) return;
+    if (buf.t.length && m.time_s < buf.t[buf.t.length - 1]) reset(m.session_id);
+    lastSeq = m.seq;
+    buf.t.push(m.time_s);
+    buf.hipRef.push(toDisplay("hip", m.hip_ref_rad));
+    buf.hip.push(toDisplay("hip", m.hip_rad));
+    buf.kneeRef.push(toDisplay("knee", m.knee_ref_rad));
+    buf.knee.push(toDisplay("knee", m.knee_rad));
+    for (let i = 0; i < 6; i++) buf.p[i].push(m.pressure_mpa[i]);
+    // Errors in degrees whatever the display unit (the badge speaks degrees).
+    err.push([m.time_s, (m.hip_ref_rad - m.hip_rad) * 180 / Math.PI, (m.knee_ref_rad - m.knee_rad) * 180 / Math.PI]);
+    late.push([m.time_s, m.lateness_s]);
+    lastLink = m.link;
+    trim(m.time_s);
+    dirty = true;
+  }
+
+  function rms(col) {
+    if (!err.length) return null;
+    let s = 0;
+    for (const row of err) s += row[col] * row[col];
+    return Math.sqrt(s / err.length);
+  }
+
+  function words() {
+    if (!stream.connected) return "Live stream lost, reconnecting… Stop and Emergency stop still work.";
+    if (!session.id) return "No session running. Start one from the Set-up view.";
+    const parts = [`Session ${session.id}: ${session.status || "…"}`];
+    if (ACTIVE.has(session.status)) {
+      if (session.phase) parts.push(`phase: ${session.phase}`);
+      if (session.time_s !== null) parts.push(`elapsed ${fmt(session.time_s, 1)} s`);
+      const left = remainingS();
+      if (left !== null) parts.push(`remaining ${fmt(left, 1)} s`);
+    } else if (session.final && session.final.reason) {
+      parts.push(session.final.reason);
+    }
+    return parts.join(" · ");
+  }
+
+  let raf = 0;
+  let lastBadgeAt = 0;
+  function frameTick(now) {
+    raf = requestAnimationFrame(frameTick);
+    if (dirty) {
+      dirty = false;
+      plots.hip.setData([buf.t, buf.hipRef, buf.hip]);
+      plots.knee.setData([buf.t, buf.kneeRef, buf.knee]);
+      plots.pressure.setData([buf.t, ...buf.p]);
+      stats.redraws += 1;
+    }
+    if (now - lastBadgeAt > 200) { // words at 5 Hz: readable, cheap
+      lastBadgeAt = now;
+      const text = words();
+      if (status.textContent !== text) status.textContent = text;
+      setBadge(badges.stream, stream.connected ? ["ok", "Live stream connected"] : ["bad", "Live stream lost, reconnecting"]);
+      const running = ACTIVE.has(session.status);
+      setBadge(badges.tracking, running || err.length ? trackingBadge(rms(1), rms(2)) : ["info", "Tracking: no session running"]);
+      const worst = late.length ? Math.max(...late.map((r) => r[1])) : null;
+      setBadge(badges.loop, loopBadge(worst, periodS));
+      setBadge(badges.link, linkBadge(lastLink, periodS));
+    }
+  }
+  const off = stream.on(onMessage);
+  raf = requestAnimationFrame(frameTick);
+
+  function resize() {
+    for (const [name, p] of Object.entries(plots)) {
+      const box = { hip: hipBox, knee: kneeBox, pressure: pBox }[name];
+      p.setSize({ width: Math.max(320, Math.min((box.clientWidth || 640) - 10, 1100)), height: p.height });
+    }
+  }
+  window.addEventListener("resize", resize);
+
+  return () => {
+    off();
+    cancelAnimationFrame(raf);
+    window.removeEventListener("resize", resize);
+    for (const p of Object.values(plots)) p.destroy();
+    if (frame) frame.src = "about:blank";
+  };
+}
