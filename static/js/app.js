@@ -38,12 +38,19 @@ window.airgait = ctx; // for the browser tests and the curious engineer
 
 let unmount = null;
 
+let routeNo = 0;
+
 async function route() {
   const hash = location.hash || "#/patients";
   const view = document.getElementById("view");
+  const no = ++routeNo;
   if (typeof unmount === "function") { try { unmount(); } catch (_) { /* ignore */ } }
   unmount = null;
-  view.replaceChildren();
+  // Each view mounts into its own container: a slower, older mount (its awaits still running
+  // when the route changed) writes into a detached one and is unmounted when it resolves.
+  const box = document.createElement("div");
+  box.className = "view-box";
+  view.replaceChildren(box);
   ctx.plots = {};
   for (const a of document.querySelectorAll("#nav a")) {
     a.toggleAttribute("aria-current", hash.startsWith(a.getAttribute("href")));
@@ -53,13 +60,15 @@ async function route() {
     if (!match) continue;
     try {
       const mod = await import(module);
-      unmount = await mod.mount(view, ctx, match.slice(1));
+      const off = await mod.mount(box, ctx, match.slice(1));
+      if (no !== routeNo) { if (typeof off === "function") { try { off(); } catch (_) { /* ignore */ } } return; }
+      unmount = off;
     } catch (error) {
-      view.textContent = `This view could not be shown: ${error.message}`;
+      if (no === routeNo) box.textContent = `This view could not be shown: ${error.message}`;
     }
     return;
   }
-  view.textContent = "No such page.";
+  box.textContent = "No such page.";
 }
 
 async function start() {

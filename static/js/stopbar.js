@@ -7,6 +7,7 @@ import { stream } from "./stream.js";
 import { fmt } from "./units.js";
 
 const ACTIVE = new Set(["pending", "approaching", "running", "retreating"]);
+const PHASE_STATUS = { approach: "approaching", run: "running", retreat: "retreating" };
 
 // The session as the page knows it (the Live view reads it too).
 export const session = {
@@ -22,6 +23,7 @@ let feedbackUntil = 0;
 
 export function rememberDuration(id, durationS) {
   try { sessionStorage.setItem(`airgait.duration.${id}`, String(durationS)); } catch (_) { /* private mode */ }
+  if (session.id === id) session.durationS = durationS; // the stream may have seen it first
 }
 
 function durationOf(id) {
@@ -101,10 +103,11 @@ function onMessage(kind, m) {
     if (m.type === "state" && m.session_id) {
       if (m.session_id !== session.id) newSession(m.session_id);
       if (m.phase === "run" && session.phase === "approach") session.runStartS = m.time_s;
-      if (m.phase === "run" && session.runStartS === null && session.phase === null && m.time_s < 0.5) {
-        session.runStartS = 0; // no approach phase
+      if (m.phase === "run" && session.runStartS === null && session.phase === null && m.time_s < 0.05) {
+        session.runStartS = 0; // no approach phase (corrected if an approach follows)
       }
-      session.status = m.status;
+      // The server's status is "running" from the loop's start; the phase says more.
+      session.status = m.status === "running" && PHASE_STATUS[m.phase] ? PHASE_STATUS[m.phase] : m.status;
       session.phase = m.phase;
       session.time_s = m.time_s;
       if (ACTIVE.has(m.status)) ctx.alarm(null);

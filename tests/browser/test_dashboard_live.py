@@ -68,6 +68,22 @@ def series(page, plot: str, index: int) -> list:
     return page.evaluate(f"Array.from(window.airgait.plots['{plot}'].data[{index}] || [])")
 
 
+def all_series(page, plot: str) -> list[list]:
+    """Every series of a plot, read at one instant (the live plots change between reads)."""
+    return page.evaluate(f"window.airgait.plots['{plot}'].data.map((s) => Array.from(s || []))")
+
+
+@pytest.fixture(autouse=True)
+def nothing_left_running(dashboard):
+    """Each test leaves the device idle (an emergency stop if a failure left a session running)."""
+    yield
+    with client(dashboard) as c:
+        items = c.get("/api/sessions?limit=1").json()["items"]
+        if items and items[0]["status"] in ("pending", "approaching", "running", "retreating"):
+            c.post("/api/stop")
+            wait_status(c, items[0]["id"], ("completed", "stopped", "aborted", "interrupted"), 10.0)
+
+
 def set_value(page, selector: str, value) -> None:
     page.fill(selector, str(value))
 
@@ -192,13 +208,13 @@ def test_live_plots_then_stop_retreats_and_stops(signed_in, dashboard):
     n1 = len(series(page, "hip", 0))
     meas1 = series(page, "hip", 2)
     page.wait_for_timeout(1500)
-    t2, ref2, meas2 = (series(page, "hip", i) for i in range(3))
+    t2, ref2, meas2 = all_series(page, "hip")
     assert len(t2) > n1 + 25, (n1, len(t2))       # >= 25 new samples in 1.5 s (the stream is 50 Hz)
     assert t2[-1] > t2[0] + 1.0
     assert max(ref2) - min(ref2) > 5.0             # a 10 deg swing at 1 Hz: the reference moves
     assert max(meas2) - min(meas2) > 2.0 and meas2[-1] != meas1[-1]  # and the leg follows it
-    pressures = [series(page, "pressure", i) for i in range(1, 7)]
-    assert all(len(p) == len(t2) for p in pressures)
+    tp, *pressures = all_series(page, "pressure")
+    assert len(pressures) == 6 and all(len(p) == len(tp) > 25 for p in pressures)
     assert all(0.0 <= v <= 0.5 for p in pressures for v in p)
     assert "Link: simulator" in page.text_content("#badge-link")
     assert "Tracking" in page.text_content("#badge-tracking")
@@ -209,7 +225,7 @@ def test_live_plots_then_stop_retreats_and_stops(signed_in, dashboard):
     shot(page, "05-live-running")
 
     page.click("#btn-stop")
-    page.wait_for_function("document.querySelector('#live-status').textContent.includes('phase: retreat')",
+    page.wait_for_function("document.querySelector('#live-status').textContent.includes('retreating · phase: retreat')",
                            timeout=5000)
     shot(page, "06-live-retreat")
     page.wait_for_function("document.querySelector('#session-state').textContent.includes(': stopped')",
@@ -218,7 +234,7 @@ def test_live_plots_then_stop_retreats_and_stops(signed_in, dashboard):
         out = c.get(f"/api/sessions/{sid}").json()
         assert out["status"] == "stopped" and "retreated" in out["reason"]
         assert out["timing"]["stop"]["cause"] == "soft"
-    assert "stopped" in page.text_content("#live-status")
+    page.wait_for_function("document.querySelector('#live-status').textContent.includes(': stopped')")
     shot(page, "07-live-stopped")
     assert page.js_errors == []
 
@@ -227,9 +243,9 @@ def test_keyboard_tab_and_alt_e_emergency_stop_vents_within_100ms(signed_in, das
     page = signed_in
     sid = start_from_setup(page, dashboard, duration_s=30.0, frequency_hz=0.5)
     wait_stream_state(page, sid)
-    # Tab from the top of the page: Stop first, then Emergency stop.
-    page.evaluate("document.activeElement && document.activeElement.blur()")
-    page.evaluate("window.scrollTo(0, 0); document.body.focus()")
+    # Tab from the top of a freshly loaded page: Stop first, then Emergency stop.
+    page.reload()
+    page.wait_for_function(f"window.airgait && window.airgait.readyAt && window.airgait.session.id === '{sid}'")
     page.keyboard.press("Tab")
     assert page.evaluate("document.activeElement.id") == "btn-stop"
     page.keyboard.press("Tab")
@@ -269,7 +285,7 @@ def test_stop_works_while_the_live_stream_is_down(signed_in, dashboard):
     wait_stream_state(page, sid)
     page.evaluate("window.airgait.dropForTest(6000)")  # the websocket drops and stays down 6 s
     page.wait_for_function("document.querySelector('#session-state').textContent.includes('Live stream lost')")
-    assert "reconnecting" in page.text_content("#badge-stream")
+    page.wait_for_function("document.querySelector('#badge-stream').textContent.includes('reconnecting')")
     shot(page, "10-stream-lost")
     page.click("#btn-stop")  # plain REST; the session id from GET /api/sessions?limit=1
     with client(dashboard) as c:
@@ -285,6 +301,7 @@ def test_page_loads_within_one_second(signed_in, dashboard):
     page = signed_in
     timings = []
     for _ in range(3):
+        page.goto("about:blank")
         page.goto(dashboard.base + "/#/patients")
         page.wait_for_function("window.airgait && window.airgait.readyAt")
         nav = page.evaluate("""() => { const n = performance.getEntriesByType('navigation')[0];

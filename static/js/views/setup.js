@@ -107,9 +107,9 @@ export async function mount(root, ctx) {
     const u = unitText();
     for (const j of JOINTS) {
       const mean = f[`${j}Mean`], amp = f[`${j}Amp`];
-      document.querySelector(`label[for="${mean.input.id}"]`).textContent =
+      root.querySelector(`label[for="${mean.input.id}"]`).textContent =
         units.mode === "rad" ? `${j}_mean_rad (model angle, rad)` : `Mean ${j} flexion (${u})`;
-      document.querySelector(`label[for="${amp.input.id}"]`).textContent =
+      root.querySelector(`label[for="${amp.input.id}"]`).textContent =
         units.mode === "rad" ? `${j}_amplitude_rad (rad)` : `${j[0].toUpperCase()}${j.slice(1)} amplitude (${u})`;
     }
   }
@@ -134,10 +134,10 @@ export async function mount(root, ctx) {
   const kind = () => f.kind.input.value;
   function kindChanged() {
     const k = kind();
-    document.getElementById("s-recorded-set").hidden = k !== "recorded";
+    root.querySelector("#s-recorded-set").hidden = k !== "recorded";
     f.frequency.wrap.hidden = k === "recorded";
     f.transition.wrap.hidden = k !== "square";
-    for (const j of JOINTS) document.getElementById(`s-${j}-set`).disabled = k === "recorded";
+    for (const j of JOINTS) root.querySelector(`#s-${j}-set`).disabled = k === "recorded";
     if (k === "recorded") f.period.input.value = "";
     else syncPeriodFromFrequency();
     hints();
