@@ -313,6 +313,50 @@ def test_page_loads_within_one_second(signed_in, dashboard):
     assert all(t["load"] < 1000 and t["ready"] < 1000 for t in timings), timings
 
 
+RATE_SESSION_S = 120.0   # the issue: responsive "through a 2-minute session"
+MIN_UPDATES_PER_S = 20.0  # the issue: the live plot keeps >= 20 updates per second
+RATE_WINDOW_S = 5.0
+
+
+def test_live_plot_keeps_20_updates_per_second_through_a_two_minute_session(signed_in, dashboard):
+    page = signed_in
+    sid = start_from_setup(page, dashboard, duration_s=RATE_SESSION_S, frequency_hz=0.5)
+    wait_stream_state(page, sid)
+    page.wait_for_function("window.airgait.liveStats && window.airgait.liveStats.redraws > 0")
+    read = "(() => { const s = window.airgait.liveStats; return [performance.now(), s.redraws, s.messages]; })()"
+    rates, message_rates, windows = [], [], []
+    start = page.evaluate(read)
+    prev = start
+    deadline = time.monotonic() + RATE_SESSION_S
+    while time.monotonic() < deadline - RATE_WINDOW_S / 2:
+        page.wait_for_timeout(RATE_WINDOW_S * 1000)
+        now = page.evaluate(read)
+        dt_s = (now[0] - prev[0]) / 1000
+        rates.append((now[1] - prev[1]) / dt_s)
+        message_rates.append((now[2] - prev[2]) / dt_s)
+        windows.append(len(series(page, "hip", 0)))
+        prev = now
+        status = page.evaluate("window.airgait.session.status")
+        if status not in ("running", "approaching", "retreating"):
+            break
+    total_s = (prev[0] - start[0]) / 1000
+    max_gap_ms = page.evaluate("window.airgait.liveStats.maxGapMs")
+    mean_rate = (prev[1] - start[1]) / total_s
+    print(f"\nlive plot over {total_s:.0f} s of a {RATE_SESSION_S:.0f} s session: {mean_rate:.1f} redraws/s mean, "
+          f"min {min(rates):.1f} per {RATE_WINDOW_S:.0f} s window (of {len(rates)}), stream "
+          f"{sum(message_rates) / len(message_rates):.1f} messages/s, longest gap between redraws {max_gap_ms:.0f} ms, "
+          f"window {max(windows)} samples at most")
+    assert total_s >= RATE_SESSION_S - 2 * RATE_WINDOW_S, f"the session ended early at {total_s:.0f} s"
+    assert min(rates) >= MIN_UPDATES_PER_S, rates
+    # The window stays bounded (15 s at the stream's 50 Hz, not the whole session).
+    assert max(windows) <= 15 * 50 + 50
+    shot(page, "12-live-two-minutes")
+    page.click("#btn-estop")
+    with client(dashboard) as c:
+        assert wait_status(c, sid, ("stopped", "completed"), 10.0)["status"] in ("stopped", "completed")
+    assert page.js_errors == []
+
+
 def test_aborted_session_raises_the_alarm_with_the_reason(signed_in, dashboard):
     """Last in the module: it kills the loop process (a real abort)."""
     page = signed_in

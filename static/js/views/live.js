@@ -70,12 +70,15 @@ export async function mount(root, ctx) {
   const toSetup = el("a", { href: "#/setup", text: "Set up a new session" });
   let frame = null;
   const viewerBox = el("section", { id: "live-viewer", "aria-label": "3D view" }, el("h2", { text: "The leg in 3D" }));
-  try {
-    frame = viewerFrame();
-    viewerBox.append(frame);
-  } catch (error) {
-    viewerBox.append(el("p", { text: `The 3D view is not available: ${error.message}` }));
-  }
+  const noViewer = (why) => viewerBox.append(el("p", { id: "viewer-missing", text: `The 3D view is not available: ${why}` }));
+  // Embedded only when this server has it (/viewer/ is served by the app, behind the token).
+  fetch("/viewer/", { method: "GET", credentials: "same-origin" }).then((r) => {
+    if (!r.ok) { noViewer(`this server does not serve it (${r.status})`); return; }
+    try {
+      frame = viewerFrame();
+      viewerBox.append(frame);
+    } catch (error) { noViewer(error.message); }
+  }, (error) => noViewer(error.message));
   root.append(el("h1", { text: "Live session" }), status,
     el("div", { class: "badges", role: "group", "aria-label": "Session health" }, badges.stream, badges.tracking, badges.loop, badges.link),
     el("div", { class: "live-grid" }, el("div", { class: "live-plots" }, hipBox, kneeBox, pBox), viewerBox), toSetup);
@@ -88,7 +91,7 @@ export async function mount(root, ctx) {
   let lastSeq = -1;
   let dirty = false;
   let lastLink = undefined;
-  const stats = { messages: 0, redraws: 0, startedAt: performance.now() };
+  const stats = { messages: 0, redraws: 0, startedAt: performance.now(), lastRedrawAt: 0, maxGapMs: 0 };
   ctx.liveStats = stats;
 
   const u = unitText();
@@ -183,6 +186,8 @@ export async function mount(root, ctx) {
       plots.knee.setData([buf.t, buf.kneeRef, buf.knee]);
       plots.pressure.setData([buf.t, ...buf.p]);
       stats.redraws += 1;
+      if (stats.lastRedrawAt) stats.maxGapMs = Math.max(stats.maxGapMs, now - stats.lastRedrawAt);
+      stats.lastRedrawAt = now;
     }
     if (now - lastBadgeAt > 200) { // words at 5 Hz: readable, cheap
       lastBadgeAt = now;
