@@ -96,8 +96,11 @@ def dashboard(tmp_path_factory):
         server.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
+    """One chromium per test module: Playwright's sync API keeps an asyncio loop running in this
+    thread while it is open, which breaks every later test that runs its own (asyncio.run, the
+    Starlette test client), so it must close before the rest of the suite runs."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:

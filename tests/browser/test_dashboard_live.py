@@ -297,6 +297,28 @@ def test_stop_works_while_the_live_stream_is_down(signed_in, dashboard):
     assert page.js_errors == []
 
 
+def test_link_badge_speaks_rtt_and_loss_in_words(signed_in):
+    """The hardware link's state (LiveMessage.link) in words and a symbol class; null = simulator."""
+    page = signed_in
+    out = page.evaluate("""async () => {
+        const { linkBadge } = await import('/static/js/views/live.js');
+        const period = 0.005;
+        return [linkBadge(null, period), linkBadge(undefined, period),
+                linkBadge({connected: true, rtt_ms: 0.8, rtt_p99_ms: 2.1, state_loss: 0.0, command_loss: 0.0,
+                           state_age_ms: 3}, period),
+                linkBadge({connected: true, rtt_ms: 9.0, rtt_p99_ms: 30.0, state_loss: 0.12, command_loss: null,
+                           state_age_ms: null}, period),
+                linkBadge({connected: false, rtt_ms: null, rtt_p99_ms: null, state_loss: 1.0, command_loss: null,
+                           state_age_ms: 900}, period)];
+    }""")
+    assert out[0] == out[1] and out[0][1].startswith("Link: simulator")
+    level, text = out[2]
+    assert level == "ok" and "round trip 0.8 ms (p99 2.1 ms)" in text and "0.0 % of state packets lost" in text
+    level, text = out[3]
+    assert level == "bad" and "12.0 % of state packets lost" in text and "p99 30.0 ms" in text
+    assert out[4] == ["bad", "Link: disconnected from the orthosis"]
+
+
 def test_page_loads_within_one_second(signed_in, dashboard):
     page = signed_in
     timings = []
