@@ -181,7 +181,9 @@ def test_patient_setup_preview_and_field_error(signed_in, dashboard):
     page.wait_for_selector("#s-hip-amplitude[aria-invalid='true']")
     message = page.text_content("#s-hip-amplitude-error")
     assert "range-of-motion" in message and "trajectory.hip_amplitude_rad" in message, message
-    assert "Not feasible" in page.text_content("#verdict")
+    verdict = page.text_content("#verdict")
+    # In the therapist's terms too: the swing (0 +/- 25 deg) against the patient's -15..15 deg.
+    assert "Not feasible" in verdict and "from -25 to 25 °, beyond the allowed -15 to 15 °" in verdict, verdict
     with client(dashboard) as c:
         total_before = c.get("/api/sessions").json()["total"]
     page.click("#btn-start")

@@ -84,7 +84,7 @@ export async function mount(root, ctx) {
       const shown = s[`${joint}_rom_rad`] ? rangeToDisplay(joint, s[`${joint}_rom_rad`]) : [null, null];
       return field({ id: `p-${joint}-rom-${which}`, label: `${joint[0].toUpperCase()}${joint.slice(1)} range of motion, ${which === "lo" ? "from" : "to"} (${u})`,
         value: show(shown[which === "lo" ? 0 : 1]),
-        hint: `orthosis: ${show(range[0])} to ${show(range[1])} ${u}; empty = the orthosis's` });
+        hint: `orthosis: ${show(range[0])} to ${show(range[1])} ${u}; must include rest (${show(toDisplay(joint, joint === "hip" ? Math.PI / 2 : 0))} ${u}); empty = the orthosis's` });
     };
     f.hipLo = romField("hip", "lo", hipRom);
     f.hipHi = romField("hip", "hi", hipRom);

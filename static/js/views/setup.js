@@ -244,12 +244,29 @@ export async function mount(root, ctx) {
         ? ` (the muscles keep ${Math.round(margin * 100)} % of their capacity in reserve at the hardest moment)` : ""}. Cycle ${out.period_s.toFixed(2)} s.`;
       verdict.className = "verdict ok";
     } else {
-      verdict.textContent = `✖ Not feasible: ${fz.message}`;
+      const plain = clinicalWords(fz);
+      verdict.textContent = `✖ Not feasible: ${plain ? `${plain} ` : ""}(${fz.message})`;
       verdict.className = "verdict bad";
-      if (fz.field && map[fz.field]) showFieldErrors({ [fz.field]: `${fz.field}: ${fz.message}` }, map, general);
+      if (fz.field && map[fz.field]) {
+        showFieldErrors({ [fz.field]: `${plain ? `${plain} ` : ""}${fz.field}: ${fz.message}` }, map, general);
+      }
       else showFieldErrors({ body: fz.message }, map, general);
     }
     return out;
+  }
+
+  // A range-of-motion refusal in the therapist's terms (the server speaks the model's angles).
+  function clinicalWords(fz) {
+    const m = /^trajectory\.(hip|knee)_(mean|amplitude)_rad$/.exec(fz.field || "");
+    if (!m || fz.limit !== "range_of_motion") return "";
+    const j = m[1];
+    const mean = fromDisplay(j, f[`${j}Mean`].input.value);
+    const amp = fromDisplay("amp", f[`${j}Amp`].input.value);
+    if (mean === null || amp === null) return "";
+    const [a, b] = rangeToDisplay(j, [mean - amp, mean + amp]);
+    const [lo, hi] = rangeToDisplay(j, allowed[j]);
+    const u = unitText();
+    return `The ${j} would swing from ${show(a)} to ${show(b)} ${u}, beyond the allowed ${show(lo)} to ${show(hi)} ${u}.`;
   }
 
   function draw(out) {
