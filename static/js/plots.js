@@ -12,13 +12,16 @@ export function widthOf(container, fallback = 640) {
 }
 
 // A time plot: series [{label, ...style}], data [x, y1, y2, ...].
-export function timePlot(container, { title, yLabel, series, data, height = 220, xLabel = "time (s)", yRange = null }) {
+// `live`: redrawn many times a second: no cursor, a legend without values (less work per frame).
+export function timePlot(container, { title, yLabel, series, data, height = 220, xLabel = "time (s)", yRange = null,
+  live = false }) {
   const opts = {
     title, width: widthOf(container), height,
     scales: { x: { time: false }, y: yRange ? { range: yRange } : { auto: true } },
     axes: [{ label: xLabel }, { label: yLabel }],
     series: [{ label: "t (s)" }, ...series.map((s) => ({ spanGaps: false, points: { show: false }, ...s }))],
-    cursor: { drag: { x: false, y: false } },
+    cursor: live ? { show: false } : { drag: { x: false, y: false } },
+    legend: live ? { live: false } : {},
   };
   return new uPlot(opts, data, container);
 }

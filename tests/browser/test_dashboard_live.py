@@ -342,15 +342,17 @@ MIN_UPDATES_PER_S = 20.0  # the issue: the live plot keeps >= 20 updates per sec
 RATE_WINDOW_S = 5.0
 
 
-def test_live_plot_keeps_20_updates_per_second_through_a_two_minute_session(signed_in, dashboard):
-    page = signed_in
+def _rate_run(page, dashboard) -> dict:
+    """One 2-minute session watched on the Live view: redraws per 5 s window, from the page's count."""
     sid = start_from_setup(page, dashboard, duration_s=RATE_SESSION_S, frequency_hz=0.5)
     wait_stream_state(page, sid)
     page.wait_for_function("window.airgait.liveStats && window.airgait.liveStats.redraws > 0")
+    page.evaluate("window.airgait.liveStats.maxGapMs = 0")
     read = "(() => { const s = window.airgait.liveStats; return [performance.now(), s.redraws, s.messages]; })()"
     rates, message_rates, windows = [], [], []
     start = page.evaluate(read)
     prev = start
+    load = []
     deadline = time.monotonic() + RATE_SESSION_S
     while time.monotonic() < deadline - RATE_WINDOW_S / 2:
         page.wait_for_timeout(RATE_WINDOW_S * 1000)
@@ -359,25 +361,37 @@ def test_live_plot_keeps_20_updates_per_second_through_a_two_minute_session(sign
         rates.append((now[1] - prev[1]) / dt_s)
         message_rates.append((now[2] - prev[2]) / dt_s)
         windows.append(len(series(page, "hip", 0)))
+        load.append(os.getloadavg()[0])
         prev = now
-        status = page.evaluate("window.airgait.session.status")
-        if status not in ("running", "approaching", "retreating"):
+        if page.evaluate("window.airgait.session.status") not in ("running", "approaching", "retreating"):
             break
-    total_s = (prev[0] - start[0]) / 1000
-    max_gap_ms = page.evaluate("window.airgait.liveStats.maxGapMs")
-    mean_rate = (prev[1] - start[1]) / total_s
-    print(f"\nlive plot over {total_s:.0f} s of a {RATE_SESSION_S:.0f} s session: {mean_rate:.1f} redraws/s mean, "
-          f"min {min(rates):.1f} per {RATE_WINDOW_S:.0f} s window (of {len(rates)}), stream "
-          f"{sum(message_rates) / len(message_rates):.1f} messages/s, longest gap between redraws {max_gap_ms:.0f} ms, "
-          f"window {max(windows)} samples at most")
-    assert total_s >= RATE_SESSION_S - 2 * RATE_WINDOW_S, f"the session ended early at {total_s:.0f} s"
-    assert min(rates) >= MIN_UPDATES_PER_S, rates
-    # The window stays bounded (15 s at the stream's 50 Hz, not the whole session).
-    assert max(windows) <= 15 * 50 + 50
-    shot(page, "12-live-two-minutes")
+    run = {"sid": sid, "total_s": (prev[0] - start[0]) / 1000, "rates": rates, "windows": windows,
+           "mean": (prev[1] - start[1]) / ((prev[0] - start[0]) / 1000),
+           "messages": sum(message_rates) / len(message_rates),
+           "max_gap_ms": page.evaluate("window.airgait.liveStats.maxGapMs"), "load": max(load)}
+    print(f"\nlive plot over {run['total_s']:.0f} s of a {RATE_SESSION_S:.0f} s session: {run['mean']:.1f} redraws/s "
+          f"mean, min {min(rates):.1f} per {RATE_WINDOW_S:.0f} s window (of {len(rates)}), stream "
+          f"{run['messages']:.1f} messages/s, longest gap between redraws {run['max_gap_ms']:.0f} ms, window "
+          f"{max(windows)} samples at most; load average up to {run['load']:.1f} on {os.cpu_count()} cores")
     page.click("#btn-estop")
     with client(dashboard) as c:
         assert wait_status(c, sid, ("stopped", "completed"), 10.0)["status"] in ("stopped", "completed")
+    return run
+
+
+def test_live_plot_keeps_20_updates_per_second_through_a_two_minute_session(signed_in, dashboard):
+    """Every 5 s window of a 2-minute session >= 20 redraws/s. The browser shares the machine's
+    cores with everything else: when a try misses while the machine was overloaded (load average
+    above twice its cores; a shared VM's neighbours), one more try is made, and it must hold."""
+    page = signed_in
+    run = _rate_run(page, dashboard)
+    if min(run["rates"]) < MIN_UPDATES_PER_S and run["load"] > 2 * (os.cpu_count() or 1):
+        run = _rate_run(page, dashboard)
+    assert run["total_s"] >= RATE_SESSION_S - 2 * RATE_WINDOW_S, f"the session ended early at {run['total_s']:.0f} s"
+    assert min(run["rates"]) >= MIN_UPDATES_PER_S, run
+    # The window stays bounded (10 s at the stream's 50 Hz, not the whole session).
+    assert max(run["windows"]) <= 10 * 50 + 50
+    shot(page, "12-live-two-minutes")
     assert page.js_errors == []
 
 

@@ -8,7 +8,7 @@ import { remainingS } from "../stopbar.js";
 import { fmt } from "../units.js";
 import { viewerFrame } from "../viewer.js";
 
-const WINDOW_S = 15;          // seconds shown
+const WINDOW_S = 10;          // seconds shown (500 samples per series at the stream's 50 Hz)
 const RMS_WINDOW_S = 5;       // tracking error: running RMS over the last 5 s
 const ACTIVE = new Set(["pending", "approaching", "running", "retreating"]);
 
@@ -97,11 +97,11 @@ export async function mount(root, ctx) {
   const u = unitText();
   const yLabel = units.mode === "rad" ? "model angle (rad)" : "flexion (°)";
   const plots = {
-    hip: timePlot(hipBox, { title: "Hip", yLabel, height: 200,
+    hip: timePlot(hipBox, { title: "Hip", yLabel, height: 200, live: true,
       series: [{ label: `reference (${u})`, ...REF }, { label: `measured (${u})`, ...MEAS }], data: [[], [], []] }),
-    knee: timePlot(kneeBox, { title: "Knee", yLabel, height: 200,
+    knee: timePlot(kneeBox, { title: "Knee", yLabel, height: 200, live: true,
       series: [{ label: `reference (${u})`, ...REF }, { label: `measured (${u})`, ...MEAS }], data: [[], [], []] }),
-    pressure: timePlot(pBox, { title: "Commanded pressures", yLabel: "pressure (MPa)", height: 220,
+    pressure: timePlot(pBox, { title: "Commanded pressures", yLabel: "pressure (MPa)", height: 220, live: true,
       yRange: [0, Math.max(0.5, ctx.orthosis.pressure_range_mpa[1])],
       series: ctx.orthosis.muscles.map((m, i) => ({ label: m.replaceAll("_", " "), stroke: MUSCLE_COLOURS[i], dash: MUSCLE_DASH[i], width: 1.5 })),
       data: [[], [], [], [], [], [], []] }),
