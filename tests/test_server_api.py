@@ -252,6 +252,23 @@ def test_preview_draws_reference_ankle_path_and_verdict(client):
     assert bad["feasibility"]["ok"] is False and bad["feasibility"]["field"] == "trajectory.frequency_hz"
 
 
+def test_emergency_stop_during_a_soft_stops_retreat_vents_at_once(client):
+    wait_idle(client)
+    sid = client.post("/api/sessions", json={"duration_s": 30.0}).json()["id"]
+    wait_status(client, sid, ("running",))
+    time.sleep(0.2)
+    assert client.post(f"/api/sessions/{sid}/stop").json()["stopped"] is True
+    time.sleep(0.15)  # the retreat has begun (at least a quarter of 2 s long), not ended
+    assert client.post("/api/stop").json()["stopped"] is True
+    done = wait_status(client, sid, ("completed", "stopped", "aborted"))
+    assert done["status"] == "stopped" and done["timing"]["stop"]["cause"] == "emergency"
+    log = client.get(f"/api/sessions/{sid}/log.csv").text.splitlines()
+    phase_i = log[0].split(",").index("phase")
+    retreat = sum(1 for line in log[1:] if line.split(",")[phase_i] == "retreat")
+    # Cut short: fewer samples than the shortest planned retreat (a quarter of 2 s at 200 Hz).
+    assert 1 <= retreat < 0.25 * 2.0 * 200, retreat
+
+
 # ------------------------------------------------------------------------------ patients
 def test_patient_rom_narrower_than_the_orthosis_refuses_what_the_orthosis_allows(client, sessions_dir):
     wait_idle(client)

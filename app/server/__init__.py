@@ -213,7 +213,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         return manager().session_out(session_id)
 
     @app.post("/api/sessions/{session_id}/stop", response_model=StopOut, responses={**GUARDED, **NOT_FOUND},
-              tags=["sessions"], summary="Soft stop: back to rest, then vent (today: vents at once)")
+              tags=["sessions"], summary="Soft stop: back to rest (at most 2 s), then vent")
     async def stop_session(session_id: SessionId):
         return manager().soft_stop(session_id)
 
