@@ -360,6 +360,11 @@ class AnklePathsOut(BaseModel):
 XY = Annotated[list[float], Field(min_length=2, max_length=2, description="(x, y) [m], sagittal frame")]
 
 
+class ViewerTicket(BaseModel):
+    ticket: str = Field(description="put it in the frame's URL and its websocket URL as ?ticket=")
+    valid_s: float
+
+
 class ViewerShow(BaseModel):
     model_config = _STRICT
 

@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import FastAPI, Query, Request, WebSocket
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, Response
 
-from .models import ViewerShow, ViewerState
+from .models import ViewerShow, ViewerState, ViewerTicket
 from .store import json_safe
 
 RELAY_QUEUE = 32  # messages from viser waiting for the browser, at most (websockets' max_queue)
@@ -34,6 +34,29 @@ def viser_client_dir() -> Path:
     return Path(viser.__file__).resolve().parent / "client" / "build"
 
 
+# The dashboard's frame is sandboxed (an opaque origin, a process of its own: static/js/viewer.js),
+# where history.replaceState with a URL throws a SecurityError; viser's client calls it to show its
+# websocket address in the address bar, and the exception would stop it before it connects. The
+# page it is served in gets this shim first: replaceState that cannot run does nothing. And the
+# client (re)connects only while its document has the focus, which a frame in the dashboard's
+# page rarely has (the therapist works in the page): it is a display, so it always may.
+_SHIM = (b"<script>(function(){var h=window.history,r=h.replaceState.bind(h);"
+         b"h.replaceState=function(){try{return r.apply(null,arguments);}catch(e){}};"
+         b"document.hasFocus=function(){return true;};})();</script>")
+_PAGE: dict = {}
+
+
+def _client_page() -> bytes:
+    path = viser_client_dir() / "index.html"
+    key = (str(path), path.stat().st_mtime_ns)
+    if _PAGE.get("key") != key:
+        html = path.read_bytes()
+        at = html.find(b"<head>")
+        _PAGE["html"] = html[:at + 6] + _SHIM + html[at + 6:] if at >= 0 else _SHIM + html
+        _PAGE["key"] = key
+    return _PAGE["html"]
+
+
 def register_viewer_routes(app: FastAPI, holder: dict, guarded: dict, not_found: dict, err) -> None:
     from .viewer import ViewerError, disabled_state
 
@@ -41,6 +64,13 @@ def register_viewer_routes(app: FastAPI, holder: dict, guarded: dict, not_found:
         return holder.get("viewer")
 
     off = {503: err("the 3D view is off (airgait serve --no-viewer)")}
+
+    @app.get("/api/viewer/ticket", response_model=ViewerTicket, responses=guarded, tags=["viewer"],
+             summary="A ticket for the 3D view's sandboxed frame (its page and websocket URLs carry it)")
+    def viewer_ticket_route(request: Request):
+        from .security import VIEWER_TICKET_S, viewer_ticket
+
+        return {"ticket": viewer_ticket(request.app.state.token), "valid_s": VIEWER_TICKET_S}
 
     @app.get("/api/viewer/state", response_model=ViewerState, responses=guarded, tags=["viewer"],
              summary="What the 3D view shows: session, mode, pose, muscle colours, paths, update count")
@@ -74,8 +104,7 @@ def register_viewer_routes(app: FastAPI, holder: dict, guarded: dict, not_found:
     async def viewer_page():
         if view() is None:
             return JSONResponse({"detail": "the 3D view is off (airgait serve --no-viewer)"}, status_code=503)
-        return FileResponse(viser_client_dir() / "index.html", media_type="text/html",
-                            headers={"Cache-Control": "no-store"})
+        return HTMLResponse(_client_page(), headers={"Cache-Control": "no-store"})
 
     @app.get("/viewer/{name:path}", include_in_schema=False)
     async def viewer_asset(name: str):

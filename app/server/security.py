@@ -35,6 +35,46 @@ def needs_token(method: str, path: str) -> bool:
     return guarded and (method, path) not in PUBLIC
 
 
+VIEWER_TICKET_S = 12 * 3600.0  # a therapist's day at the page
+
+
+def viewer_ticket(token: str, now_s: float | None = None) -> str:
+    """A ticket for the 3D view's frame: ``<expiry>.<HMAC(token, expiry)>``.
+
+    The dashboard embeds the 3D view in a sandboxed iframe (no ``allow-same-origin``): Chromium
+    runs such a frame in a renderer process of its own, so viser's WebGL and React work do not
+    share the page's main thread with the live plots (measured here, headless chromium with
+    SwiftShader on 2 cores: the plots fell from 50 to 9.5 redraws/s with a same-origin frame).
+    An opaque-origin frame sends no cookie and ``Origin: null``, so it carries this ticket in its
+    page URL and its websocket URL instead; only an authorized page gets one
+    (GET /api/viewer/ticket), it opens nothing but /viewer paths, and it expires."""
+    import time
+
+    expiry = int((time.time() if now_s is None else now_s) + VIEWER_TICKET_S)
+    mac = hmac.new(token.encode(), f"airgait-viewer-ticket/1:{expiry}".encode(), hashlib.sha256).hexdigest()
+    return f"{expiry}.{mac}"
+
+
+def viewer_ticket_ok(token: bytes, ticket: str, now_s: float | None = None) -> bool:
+    import time
+
+    expiry, _, mac = ticket.partition(".")
+    if not expiry.isdigit() or len(expiry) > 12 or not mac:
+        return False
+    want = hmac.new(token, f"airgait-viewer-ticket/1:{expiry}".encode(), hashlib.sha256).hexdigest()
+    return hmac.compare_digest(mac.encode(), want.encode()) and int(expiry) >= (time.time() if now_s is None else now_s)
+
+
+def _query_ticket(scope) -> str | None:
+    from urllib.parse import parse_qs
+
+    raw = scope.get("query_string") or b""
+    if b"ticket=" not in raw:
+        return None
+    values = parse_qs(raw.decode("latin-1")).get("ticket")
+    return values[0] if values else None
+
+
 def cookie_value(token: str) -> str:
     return hmac.new(token.encode(), b"airgait-session-cookie/1", hashlib.sha256).hexdigest()
 
@@ -97,14 +137,18 @@ class Guard:
                 hosts_sent.append(value.decode("latin-1"))
             headers.setdefault(name, value.decode("latin-1"))
         status, message = None, None
+        path = scope.get("path", "")
+        # The 3D view's sandboxed frame: an opaque origin ("null"), authorized by its ticket.
+        ticketed = ((path == "/viewer" or path.startswith("/viewer/")) and
+                    (ticket := _query_ticket(scope)) is not None and viewer_ticket_ok(self._token, ticket))
         if not hosts_sent or any(_host_name(h) not in self.hosts for h in hosts_sent):
             status, message = 400, "Host header is not this server's (DNS rebinding refused)"
-        elif "origin" in headers and not self._origin_ok(headers["origin"]):
+        elif "origin" in headers and not (ticketed and headers["origin"] == "null") \
+                and not self._origin_ok(headers["origin"]):
             status, message = 403, "Origin is not this server's (cross-site request refused)"
         else:
-            path = scope.get("path", "")
             method = scope.get("method", "GET") if kind == "http" else "GET"
-            if needs_token(method, path):
+            if needs_token(method, path) and not ticketed:
                 if not self._authorized(headers):
                     status, message = 401, "missing or wrong token (Authorization: Bearer TOKEN, or the session cookie)"
         if status is None:

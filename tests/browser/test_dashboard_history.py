@@ -120,10 +120,10 @@ def goto(page, hash_, ready_selector):
 def test_history_lists_the_sessions_with_status_metrics_and_a_working_log_link(signed_in, sessions, tmp_path):
     page = signed_in
     goto(page, "#/history", "#history-table")
-    page.wait_for_selector("main[data-loaded='true']")
+    page.wait_for_selector("main .view-box[data-loaded='true']")
     page.select_option("#history-patient", PATIENT)
     page.wait_for_function(f"document.querySelectorAll('#history-table tbody tr').length === {len(sessions['items'])}"
-                           " && document.querySelector('main').dataset.loaded === 'true'")
+                           " && document.querySelector('main .view-box').dataset.loaded === 'true'")
     rows = page.eval_on_selector_all("#history-table tbody tr", """trs => trs.map(tr => ({
         id: tr.dataset.sessionId, status: tr.dataset.status,
         statusText: tr.querySelector('[data-col=status]').innerText,
@@ -204,7 +204,7 @@ def test_session_page_figures_are_the_log(signed_in, sessions):
     page.wait_for_selector(f"tr[data-session-id='{s['id']}'] a.open-session")
     t0 = time.monotonic()
     page.click(f"tr[data-session-id='{s['id']}'] a.open-session")
-    page.wait_for_selector("main[data-figures='ready']", timeout=30000)
+    page.wait_for_selector("main .view-box[data-figures='ready']", timeout=30000)
     ready_s = time.monotonic() - t0
     assert page.url.endswith(f"#/sessions/{s['id']}")
     assert "stopped" in page.inner_text("#session-status")
@@ -278,7 +278,7 @@ def test_progress_view_one_point_per_session_with_the_endpoints_numbers(signed_i
     progress = sessions["progress"]["sessions"]
     items = sessions["items"]
     assert [r["id"] for r in progress] == [i["id"] for i in items]  # oldest first, all three finished
-    goto(page, f"#/patients/{PATIENT}/progress", "main[data-loaded='true']")
+    goto(page, f"#/patients/{PATIENT}/progress", "main .view-box[data-loaded='true']")
     n = len(items)
     err = series(page, "progress_error")
     rom = series(page, "progress_rom")
@@ -377,12 +377,12 @@ def test_history_pages_through_many_sessions_rebuilt_from_the_folders(page, dash
     try:
         page.goto(server.printed_url())
         page.wait_for_function("window.airgait && window.airgait.orthosis !== null")
-        goto(page, "#/history", "main[data-loaded='true']")
+        goto(page, "#/history", "main .view-box[data-loaded='true']")
         page.select_option("#history-patient", PATIENT)
         seen = []
         for first, last in ((1, 20), (21, 40), (41, 45)):
             page.wait_for_function(f"document.querySelector('#history-info').innerText.startsWith("
-                                   f"'Sessions {first}–{last} of 45') && document.querySelector('main')"
+                                   f"'Sessions {first}–{last} of 45') && document.querySelector('main .view-box')"
                                    ".dataset.loaded === 'true'")
             page_ids = page.eval_on_selector_all("#history-table tbody tr", "trs => trs.map(t => t.dataset.sessionId)")
             assert len(page_ids) == last - first + 1
@@ -436,7 +436,7 @@ def _long_session(root, src):
 
 def _check_long_session_page(page, sid, log, meta):
     t0 = time.monotonic()
-    goto(page, f"#/sessions/{sid}", "main[data-figures='ready']")
+    goto(page, f"#/sessions/{sid}", "main .view-box[data-figures='ready']")
     ready_ms = 1000 * (time.monotonic() - t0)
     assert len(log["time_s"]) == 12000
     for joint, conv in (("hip", lambda v: (math.pi / 2 - v) * DEG), ("knee", lambda v: v * DEG)):
