@@ -14,6 +14,8 @@ import time
 import numpy as np
 import pytest
 
+from tests import serverproc
+
 pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient  # noqa: E402
 
@@ -37,12 +39,7 @@ def read_csv(path):
 
 
 def wait_status(client, sid, statuses, timeout_s=30.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body = client.get(f"/api/sessions/{sid}").json()
-        if body["status"] in statuses or time.monotonic() > deadline:
-            return body
-        time.sleep(0.05)
+    return serverproc.wait_status(client, sid, statuses, timeout_s)
 
 
 @pytest.fixture(scope="module")

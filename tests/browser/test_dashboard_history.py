@@ -19,6 +19,8 @@ import httpx
 import numpy as np
 import pytest
 
+from tests import serverproc
+
 from tests.browser.conftest import shot
 
 PATIENT = "p-hist"
@@ -40,12 +42,7 @@ def parse_log(text: str) -> dict:
 
 
 def wait_status(client, sid, statuses, timeout_s=40.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body = client.get(f"/api/sessions/{sid}").json()
-        if body["status"] in statuses or time.monotonic() > deadline:
-            return body
-        time.sleep(0.05)
+    return serverproc.wait_status(client, sid, statuses, timeout_s)
 
 
 @pytest.fixture(scope="module")
