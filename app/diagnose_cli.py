@@ -68,10 +68,8 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         from app.cli import CliError
 
         raise CliError("--patient, --scheduler, --workers and --out are for an archive: add --all")
-    import numpy as np
-
     from app.cli import CliError, _params
-    from controller.analysis.diagnosis import DiagnosisError, check_log, diagnose
+    from controller.analysis.diagnosis import DiagnosisError, check_session_log, diagnose
     from controller.analysis.diagnosis.report import diagnosis_json, write_json, write_params, write_report
     from controller.runtime.logs import LogError, read_log
 
@@ -82,9 +80,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from None
     source = str(log.path)
     try:
-        data = check_log(log.time_s, np.stack([log["hip_rad"], log["knee_rad"]], 1),
-                         np.stack([log["hip_ref_rad"], log["knee_ref_rad"]], 1), log.commands_mpa,
-                         log.measured_pressures_mpa)
+        data = check_session_log(log)
         progress = None if args.quiet else (lambda msg: print(f"  ... {msg}", file=sys.stderr, flush=True))
         diag = diagnose(data, params, progress=progress)
     except DiagnosisError as error:

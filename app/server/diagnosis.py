@@ -45,9 +45,7 @@ def diagnose_folder(folder: str, parameters: dict | None) -> dict:
         os.nice(10)
     except OSError:
         pass
-    import numpy as np
-
-    from controller.analysis.diagnosis import DiagnosisError, check_log, diagnose
+    from controller.analysis.diagnosis import DiagnosisError, check_session_log, diagnose
     from controller.analysis.diagnosis.report import diagnosis_json
     from controller.model.params import ParameterError, default_params, params_from_dict
     from controller.runtime.logs import LogError, read_log
@@ -56,9 +54,7 @@ def diagnose_folder(folder: str, parameters: dict | None) -> dict:
     try:
         params = params_from_dict(parameters, "the session's model (meta.json)") if parameters else default_params()
         log = read_log(path)
-        data = check_log(log.time_s, np.stack([log["hip_rad"], log["knee_rad"]], 1),
-                         np.stack([log["hip_ref_rad"], log["knee_ref_rad"]], 1), log.commands_mpa,
-                         log.measured_pressures_mpa)
+        data = check_session_log(log)
         diag = diagnose(data, params)
     except (DiagnosisError, LogError, ParameterError) as error:
         return {"error": str(error)}

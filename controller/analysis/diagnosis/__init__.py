@@ -10,5 +10,6 @@ from controller.analysis.diagnosis.core import (  # noqa: F401
     Finding,
     LogData,
     check_log,
+    check_session_log,
     diagnose,
 )

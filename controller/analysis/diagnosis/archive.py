@@ -77,9 +77,7 @@ def find_sessions(root: str | Path, patient_id: str | None = None) -> list[Path]
 
 def diagnose_session(folder: str, params_file: str | None = None) -> SessionDiagnosis:
     """Diagnose one session folder (a Dask task: plain arguments in, a plain record out)."""
-    import numpy as np
-
-    from controller.analysis.diagnosis import DiagnosisError, check_log, diagnose
+    from controller.analysis.diagnosis import DiagnosisError, check_session_log, diagnose
     from controller.model.params import ParameterError
     from controller.runtime.files import load_params
     from controller.runtime.logs import LogError, read_log
@@ -92,9 +90,7 @@ def diagnose_session(folder: str, params_file: str | None = None) -> SessionDiag
     try:
         params = load_params(params_file)
         log = read_log(path)
-        data = check_log(log.time_s, np.stack([log["hip_rad"], log["knee_rad"]], 1),
-                         np.stack([log["hip_ref_rad"], log["knee_ref_rad"]], 1), log.commands_mpa,
-                         log.measured_pressures_mpa)
+        data = check_session_log(log)
         diag = diagnose(data, params)
     except (DiagnosisError, LogError, ParameterError) as error:
         row.error = str(error)

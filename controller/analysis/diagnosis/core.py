@@ -141,6 +141,13 @@ def check_log(time_s, angles_rad, ref_rad, commands_mpa, measured_pressure_mpa=N
     return LogData(t - t[0], y, ref, cmd, pm, notes)
 
 
+def check_session_log(log) -> LogData:
+    """:func:`check_log` of a session log read back (controller.runtime.logs.SessionLog)."""
+    return check_log(log.time_s, np.stack([log["hip_rad"], log["knee_rad"]], 1),
+                     np.stack([log["hip_ref_rad"], log["knee_ref_rad"]], 1), log.commands_mpa,
+                     log.measured_pressures_mpa)
+
+
 @dataclass
 class Finding:
     cause: str
