@@ -181,6 +181,16 @@ def wait_status(client: httpx.Client, session_id: str, statuses: tuple[str, ...]
         time.sleep(0.02)
 
 
+def wait_run_phase(client, session_id: str, timeout_s: float = 30.0) -> None:
+    """Until the session's live state is in its run phase (past the approach), or the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        live = client.get(f"/api/sessions/{session_id}").json().get("live") or {}
+        if live.get("phase") == "run" and live.get("periods", 0) > 0:
+            return
+        time.sleep(0.05)
+
+
 def quantile(values: list[float], q: float) -> float:
     values = sorted(values)
     return values[min(len(values) - 1, max(0, int(round(q * len(values))) - 1))] if values else float("nan")

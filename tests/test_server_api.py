@@ -18,6 +18,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 
 from app.server import create_app  # noqa: E402
 from app.server.store import INDEX_NAME, Store  # noqa: E402
+from tests.serverproc import wait_status  # noqa: E402
 from controller.model.params import default_params  # noqa: E402
 from controller.runtime.logs import REQUIRED_COLUMNS, read_log  # noqa: E402
 
@@ -42,15 +43,6 @@ def client(sessions_dir):
 def anon(client):
     """The same app, no credentials."""
     return TestClient(client.app)
-
-
-def wait_status(client, sid, statuses, timeout_s=20.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body = client.get(f"/api/sessions/{sid}").json()
-        if body["status"] in statuses or time.monotonic() > deadline:
-            return body
-        time.sleep(0.02)
 
 
 def wait_idle(client):

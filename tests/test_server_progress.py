@@ -60,12 +60,7 @@ def setup(tmp_path_factory):
             assert r.status_code == 201, r.text
             sid = r.json()["id"]
             if stop:
-                deadline = time.monotonic() + 30
-                while time.monotonic() < deadline:  # into the run phase, a second of it
-                    live = c.get(f"/api/sessions/{sid}").json().get("live") or {}
-                    if live.get("phase") == "run" and live.get("periods", 0) > 0:
-                        break
-                    time.sleep(0.05)
+                serverproc.wait_run_phase(c, sid)  # past the approach
                 time.sleep(2.0)
                 assert c.post(f"/api/sessions/{sid}/stop").json()["stopped"]
             done = wait_status(c, sid, ("completed", "stopped", "aborted", "interrupted"))

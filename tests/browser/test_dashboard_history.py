@@ -60,12 +60,7 @@ def sessions(dashboard):
             assert r.status_code == 201, r.text
             sid = r.json()["id"]
             if stop:
-                deadline = time.monotonic() + 30
-                while time.monotonic() < deadline:
-                    live = c.get(f"/api/sessions/{sid}").json().get("live") or {}
-                    if live.get("phase") == "run" and live.get("periods", 0) > 0:  # past the approach
-                        break
-                    time.sleep(0.05)
+                serverproc.wait_run_phase(c, sid)  # past the approach
                 time.sleep(1.5)
                 assert c.post(f"/api/sessions/{sid}/stop").json()["stopped"]
             done = wait_status(c, sid, ("completed", "stopped", "aborted", "interrupted"))
