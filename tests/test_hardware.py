@@ -266,6 +266,46 @@ def test_no_state_at_open_is_a_link_lost_abort(tmp_path):
     assert got and got[-1].vent and all(max(c.pressure_mpa) == 0.0 for c in got)  # only resets, zeros and vents
 
 
+def _pause_this_process(seconds: float) -> subprocess.Popen:
+    """Stop this whole process (every thread, an emulator thread too) for ``seconds``: what a
+    collector pass or the host's CPU steal does to a process, made on purpose."""
+    return subprocess.Popen(["sh", "-c", f"kill -STOP {os.getpid()}; sleep {seconds}; kill -CONT {os.getpid()}"])
+
+
+def test_a_pause_of_the_host_is_not_a_lost_link_but_real_silence_after_it_is():
+    """A pause longer than the 50 ms link limit, of the host and of the device with it (an
+    emulator in this process): the host keeps watching after it and goes on; it counts the pause.
+    Then the device falls silent while the host watches: link lost 50 ms after its last state."""
+    pause_s = 0.07  # above the host's 50 ms limit, below the device's 100 ms watchdog
+    with emulator_thread() as emu:
+        device = _adapter(emu.address)
+        device.open()
+        try:
+            t_end = time.monotonic() + 1.0
+            pauser = None
+            reads = 0
+            while time.monotonic() < t_end:
+                meas = device.read()  # raises LinkLost if the pause is taken for the link's silence
+                assert meas.age_s <= DP.link.state_timeout_s
+                reads += 1
+                device.command((0.1,) * 6)
+                if pauser is None and reads == 50:
+                    pauser = _pause_this_process(pause_s)
+                time.sleep(1.0 / RATE_HZ)
+            assert pauser is not None and pauser.wait(timeout=5) == 0
+            link = device.link_state()
+            assert link["host_pauses"] >= 1 and link["host_pause_max_ms"] >= 0.8 * pause_s * 1000, link
+            assert link["connected"] and link["fault"] is None
+            emu.stop()  # the device is gone; this host keeps running and watching
+            with pytest.raises(LinkLost, match="no valid state"):
+                while True:
+                    device.read()
+                    time.sleep(1.0 / RATE_HZ)
+            assert device.fault_time - device.last_state_time <= 0.100
+        finally:
+            device.close()
+
+
 # ------------------------------------------------------------------ fuzzing, both directions
 class FakeDevice:
     """A device socket the test drives: answers the adapter's reset with valid states."""

@@ -47,6 +47,11 @@ VENT_REPEATS = 3  # a vent goes out this many times (datagrams get lost)
 RTT_WINDOW = 2000  # round trips kept for the quantiles
 LIVE_RTT_WINDOW = 200  # the latest round trips, for the live display (about a second at 200 Hz)
 SEND_RING = 4096  # send times kept for matching echoes
+# The receiver wakes at least every 2 ms (its socket timeout). A longer gap between its wakes is a
+# pause of this process or of the machine (a collector pass, CPU steal), not of the link: silence
+# the host did not watch is not counted towards the link-loss limit, up to UNWATCHED_MAX_S.
+RX_PAUSE_S = 0.01
+UNWATCHED_MAX_S = 0.25
 
 
 def _quantile(values: list[float], q: float) -> float:
@@ -112,6 +117,10 @@ class HardwareDevice(Device):
         self._last_echo = 0
         self._stuck: list[list | None] = [None, None]  # [value, since, min6, max6]
         self._last_cmd: tuple[float, ...] = (0.0,) * 6
+        self._rx_wake = time.monotonic()  # the receiver's latest wake
+        self._unwatched_s = 0.0  # time since the latest valid state that the receiver did not run
+        self.host_pauses = 0  # pauses of this host longer than RX_PAUSE_S, seen by the receiver
+        self.host_pause_max_s = 0.0
 
     # ------------------------------------------------------------------ contract
     @property
@@ -168,16 +177,7 @@ class HardwareDevice(Device):
         st, recv_t = latest
         age = now - recv_t
         if age > self.state_timeout_s:
-            # Perhaps this process was late, not the link: states waiting in the socket's buffer
-            # prove the device alive (the lateness is the pacer's to report).
-            self._drain()
-            latest = self._latest
-            st, recv_t = latest
-            now = time.monotonic()
-            age = now - recv_t
-        if age > self.state_timeout_s:
-            self._raise(LinkLost(f"no valid state from {host}:{port} for {age * 1000:.0f} ms "
-                                 f"(limit {self.state_timeout_s * 1000:.0f} ms)"), now)
+            st, recv_t, now, age = self._check_silence(latest, now)
         if st.faults:
             self._raise(DeviceReportedFault(f"the device reports: {', '.join(proto.fault_names(st.faults))}"), now)
         # A vent the host did not ask for, once it has commanded (before, the first command resets;
@@ -233,6 +233,42 @@ class HardwareDevice(Device):
             self._send(proto.Command(0, self.session, 0, (0.0,) * 6, vent=True))
 
     # ------------------------------------------------------------------ internals
+    def _unwatched(self, now: float) -> float:
+        """Time since the latest valid state during which the receiver did not run."""
+        pending = now - self._rx_wake
+        return self._unwatched_s + (pending if pending > RX_PAUSE_S else 0.0)
+
+    def _check_silence(self, latest: tuple[proto.State, float], now: float):
+        """The latest state is older than the limit: is the link silent, or was this host paused?
+
+        States waiting in the socket's buffer prove the device alive (this process was late, not
+        the link; the lateness is the pacer's to report). Silence counts only while the host was
+        watching: after a pause of its own (the device, or an emulator in this process, may have
+        been paused with it), the host keeps watching until the silence it saw reaches the limit,
+        or a fresh state arrives. A pause beyond UNWATCHED_MAX_S is a lost link whatever caused it
+        (the device's watchdog has vented by then anyway).
+        """
+        host, port = self.address
+        self._drain()
+        latest = self._latest
+        st, recv_t = latest
+        now = time.monotonic()
+        age = now - recv_t
+        while age > self.state_timeout_s:
+            unwatched = self._unwatched(now)
+            silence = age - unwatched
+            if silence > self.state_timeout_s or age > self.state_timeout_s + UNWATCHED_MAX_S:
+                paused = f"; this host was paused for {unwatched * 1000:.0f} ms of it" if unwatched > 0.0005 else ""
+                self._raise(LinkLost(f"no valid state from {host}:{port} for {age * 1000:.0f} ms "
+                                     f"(limit {self.state_timeout_s * 1000:.0f} ms{paused})"), now)
+            time.sleep(0.0005)
+            self._drain()
+            latest = self._latest
+            st, recv_t = latest
+            now = time.monotonic()
+            age = now - recv_t
+        return st, recv_t, now, age
+
     def _raise(self, fault: DeviceFault, now: float):
         if self._fault is None:
             self._fault = fault
@@ -272,6 +308,7 @@ class HardwareDevice(Device):
 
     def _receive_loop(self) -> None:
         sock = self._sock
+        self._rx_wake = time.monotonic()
         while self._running and sock is not None:
             try:
                 data = sock.recv(2048)
@@ -281,6 +318,13 @@ class HardwareDevice(Device):
                 data = None
                 time.sleep(0.002)
             now = time.monotonic()
+            gap = now - self._rx_wake
+            if gap > RX_PAUSE_S:
+                self._unwatched_s += gap
+                self.host_pauses += 1
+                if gap > self.host_pause_max_s:
+                    self.host_pause_max_s = gap
+            self._rx_wake = now
             if data is not None:
                 try:
                     with self._rx_lock:
@@ -327,6 +371,7 @@ class HardwareDevice(Device):
                 if rtt >= 0.0:
                     self._rtt.append(rtt)
                     self._rtt_recent.append(rtt)
+        self._unwatched_s = 0.0
         self._latest = (st, now)
 
     def _check_stuck(self, j: int, name: str, value: float, now: float) -> None:
@@ -405,6 +450,8 @@ class HardwareDevice(Device):
             "bad_datagrams": self.bad_total,
             "last_bad_datagram": self.last_bad,
             "send_errors": self.send_errors,
+            "host_pauses": self.host_pauses,
+            "host_pause_max_ms": self.host_pause_max_s * 1000,
             "device_vented": bool(st.vented) if st else None,
             "device_faults": proto.fault_names(st.faults) if st else [],
             "fault": self._fault.reason if self._fault else None,

@@ -100,6 +100,8 @@ class LinkInfo(_Open):
     commands_rejected_by_device: int
     bad_datagrams: int  # invalid, foreign or out-of-order states
     send_errors: int = 0
+    host_pauses: int = 0  # pauses of the host (its receiver idle > 10 ms), not counted as link silence
+    host_pause_max_ms: float = 0.0
     fault: str | None = None  # the link's fault, if it ended the session
 
 
