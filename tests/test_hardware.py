@@ -29,10 +29,11 @@ from controller.devices.device_params import load_device_params
 from controller.devices.emulator import Emulator, parse_emulator_fault
 from controller.interface import protocol as proto
 from controller.interface.device import DeviceError, DeviceFault, LinkLost
-from controller.model.facts import PAPER_SINE_RAD
+from controller.model.facts import MUSCLE_NAMES as MUSCLES, PAPER_SINE_RAD
 from controller.model.params import default_params
 from controller.runtime.logs import read_log
-from controller.runtime.session import SessionConfig, TrajectorySpec, run_session
+from controller.runtime.session import (DEFAULT_REST_WAIT_S, REST_SPREAD_RAD, REST_WINDOW_S, SessionConfig,
+                                        TrajectorySpec, run_session)
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 200.0
@@ -79,11 +80,17 @@ def emulator_process(*extra: str):
 
 @contextmanager
 def emulator_thread(**kw):
+    """The emulator in a thread of this process, for tests that look inside it. It shares the
+    interpreter with the test's loop: the interpreter hands over every 1 ms rather than 5 ms, so
+    that neither waits long for the other (a rig's I/O module waits on nobody)."""
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.001)
     emu = Emulator(default_params(), DP, port=0, **kw).start()
     try:
         yield emu
     finally:
         emu.stop()
+        sys.setswitchinterval(switch)
 
 
 def _rmse_bound(rmse_sim: float, delay_s: float, amplitude_rad: float, frequency_hz: float) -> float:
@@ -304,6 +311,38 @@ def test_a_pause_of_the_host_is_not_a_lost_link_but_real_silence_after_it_is():
             assert device.fault_time - device.last_state_time <= 0.100
         finally:
             device.close()
+
+
+SWINGING = ("--start", "1.25", "0.6")  # released 0.32 rad from the hanging hip, knee bent: it swings for seconds
+
+
+def test_a_rig_session_waits_for_a_swinging_leg_to_rest_then_runs(tmp_path):
+    with emulator_process(*SWINGING) as (proc, address):
+        result = run_session(_config("swinging", duration_s=1.5), tmp_path, device=_adapter(address))
+    assert result.loop.ended == "completed", result.loop.reason
+    waited = result.meta["plan"]["rest_wait_s"]
+    # a lightly damped leg (0.3 / 0.1 N m s/rad, a 1.5 s swing) released 0.3 rad away swings for
+    # several periods
+    assert 3.0 < waited < DEFAULT_REST_WAIT_S, waited
+    log = read_log(result.folder / "log.csv")
+    first = {j: log.columns[f"{j}_rad"][:int(REST_WINDOW_S * RATE_HZ)] for j in ("hip", "knee")}
+    # it started from a leg at rest: as still through the pre-load's first window (sensor noise 2 mrad)
+    assert max(float(v.max() - v.min()) for v in first.values()) < REST_SPREAD_RAD + 0.005, first
+
+
+def test_a_leg_that_does_not_rest_ends_the_session_before_anything_is_commanded(tmp_path):
+    record = tmp_path / "true.csv"
+    with emulator_process(*SWINGING, "--record", str(record)) as (proc, address):
+        device = _adapter(address)
+        result = run_session(_config("restless", rest_wait_s=0.5), tmp_path, device=device)
+    assert result.loop.ended == "aborted" and result.loop.fault == "not_at_rest", result.loop.reason
+    assert "did not come to rest within 0.5 s" in result.loop.reason
+    assert result.loop.periods == 0
+    assert len((result.folder / "log.csv").read_text().splitlines()) == 1  # its header: nothing ran
+    with record.open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(float(r[f"{m}_setpoint_mpa"]) == 0.0 for r in rows for m in MUSCLES)
+    assert device.link_state()["stopped"]  # and it vented
 
 
 # ------------------------------------------------------------------ fuzzing, both directions

@@ -88,16 +88,12 @@ def test_a_settled_start_has_no_preload(tmp_path):
 
 
 def test_the_paper_controller_on_the_emulated_rig_completes(tmp_path):
-    from controller.devices.device_params import load_device_params
-    from controller.devices.emulator import Emulator
+    from serverproc import EmulatorProcess  # the emulator in its own process, as the rig is
 
     params = default_params()
-    emu = Emulator(params, load_device_params(), port=0).start()
-    try:
+    with EmulatorProcess() as emu:
         config = SessionConfig(trajectory=SINE, duration_s=1.0, controller="paper", device="hardware", name="rig")
-        device = make_device("hardware", params, 1.0 / 200.0, address=f"127.0.0.1:{emu.port}")
+        device = make_device("hardware", params, 1.0 / 200.0, address=emu.address)
         result = run_session(config, tmp_path, device=device)
-    finally:
-        emu.stop()
     assert result.loop.ended == "completed", result.loop.reason
     assert result.meta["plan"]["preload_s"] == pytest.approx(1.0)

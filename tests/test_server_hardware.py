@@ -20,9 +20,6 @@ pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from app.server import create_app  # noqa: E402
-from controller.devices.device_params import load_device_params  # noqa: E402
-from controller.devices.emulator import Emulator  # noqa: E402
-from controller.model.params import default_params  # noqa: E402
 from controller.runtime.logs import read_log  # noqa: E402
 from app.server.models import DeviceOut, LinkOut, LiveMessage, SessionOut  # noqa: E402
 from serverproc import (HARDWARE_SESSION, TOKEN as SERVER_TOKEN, EmulatorProcess, ServerProcess,  # noqa: E402
@@ -35,7 +32,9 @@ TOKEN = "hardware-test-token"
 
 
 def test_a_server_session_runs_on_the_emulator_through_the_adapter(tmp_path):
-    emu = Emulator(default_params(), load_device_params(), port=0).start()
+    # The emulator in its own process, as the rig is: in this process it would wait on the test's
+    # client and the app's event loop (in CI once for 55 ms, past the host's 50 ms link limit).
+    emu = EmulatorProcess().start()
     try:
         app = create_app(tmp_path / "sessions", token=TOKEN, allowed_hosts=("testserver",), device="hardware",
                          device_options={"address": emu.address})
@@ -53,6 +52,9 @@ def test_a_server_session_runs_on_the_emulator_through_the_adapter(tmp_path):
             assert done["status"] == "completed", done
             meta = client.get(f"/api/sessions/{sid}/meta.json").json()
             assert meta["device"]["kind"] == "hardware"
+            # The server's device (wrapped to time its vents) is still a rig that starts vented:
+            # the session pre-loads the muscles before the approach (tests/test_preload.py).
+            assert meta["plan"]["preload_s"] > 0.0, meta["plan"]
             link = meta["device"]["link"]
             assert link["rtt_ms"]["samples"] > 0 and link["rtt_ms"]["p99"] < 50.0  # the host's lost-link limit
             (tmp_path / "log.csv").write_text(client.get(f"/api/sessions/{sid}/log.csv").text)

@@ -70,6 +70,7 @@ class PhaseSpan(_Open):
 
 
 class PhasePlan(_Open):
+    rest_wait_s: float = 0.0  # a rig: how long the session waited for the leg to rest before anything was commanded
     approach_s: float = 0.0  # 0: no approach (the leg started at the reference)
     preload_s: float = 0.0  # from vented regulators: the pressure ramp at the approach's start (held at rest)
     retreat: bool = False  # retreat to rest after the run's end (a soft stop always does)

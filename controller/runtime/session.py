@@ -15,6 +15,7 @@ import dataclasses
 import datetime as _dt
 import math
 import secrets
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Literal
@@ -44,6 +45,14 @@ from controller.runtime.files import load_params, recorded_trajectory_from_file
 from controller.control.safety import SafetyLayer
 from controller.control.trajectories import SineTrajectory, SquareTrajectory, Trajectory, TrajectoryError
 
+
+# Before a rig's session (vented, nothing commanded): the leg rests when each joint has moved at
+# most REST_SPREAD_RAD over the last REST_WINDOW_S. The window is half the hanging leg's swing
+# period (about 1.5 s for the model), so that a swing is not taken for rest at its turning point;
+# what may remain swings then by at most ~0.015 rad, half the range-of-motion tolerance.
+DEFAULT_REST_WAIT_S = 20.0  # the model's lightly damped leg, released 0.3 rad away, rests after 9-11 s
+REST_WINDOW_S = 0.75
+REST_SPREAD_RAD = 0.02
 
 class SessionError(ValueError):
     """A session that cannot start; the message says why (one line)."""
@@ -119,6 +128,9 @@ class SessionConfig(BaseModel):
     approach_tolerance_rad: float = Field(default=0.05, gt=0.0, le=0.5)
     approach_min_s: float = Field(default=DEFAULT_APPROACH_MIN_S, ge=1.0, le=60.0)
     approach_speed_rad_s: float = Field(default=DEFAULT_APPROACH_SPEED_RAD_S, gt=0.0, le=3.0)
+    rest_wait_s: float = Field(default=DEFAULT_REST_WAIT_S, ge=0.0, le=120.0,
+                               description="a rig that starts vented: first wait up to this long for the leg to "
+                               "come to rest (it swings for seconds after a vent); 0: start at once")
     preload_s: float = Field(default=DEFAULT_PRELOAD_S, ge=0.0, le=10.0,
                              description="from vented regulators (a rig): ramp the pressures up over this long, "
                              "the leg held at rest, before the approach moves it; 0: no ramp")
@@ -314,6 +326,35 @@ class _Recorder:
         return metrics, extra
 
 
+def wait_for_rest(device: Device, period_s: float, max_s: float, stop: StopSignal | None = None,
+                  soft_stop: StopSignal | None = None) -> tuple[LoopResult | None, float]:
+    """Read a real-time device until the leg rests: each joint within REST_SPREAD_RAD over the
+    last REST_WINDOW_S. Returns (None, seconds waited) when it rests; else (the early end, seconds
+    waited): ``stopped`` on a stop, ``aborted`` (``not_at_rest``) when it still moves after
+    ``max_s``. Nothing is commanded meanwhile. A device fault propagates."""
+    t0 = time.monotonic()
+    window: list[tuple[float, float, float]] = []
+    while True:
+        now = time.monotonic()
+        waited = now - t0
+        if (stop is not None and stop.is_set()) or (soft_stop is not None and soft_stop.is_set()):
+            return LoopResult("stopped", "stopped before the start (waiting for the leg to rest)", 0, 0.0), waited
+        m = device.read()
+        window.append((now, m.hip_rad, m.knee_rad))
+        while window and window[0][0] < now - REST_WINDOW_S:
+            window.pop(0)
+        if window and now - window[0][0] >= REST_WINDOW_S - 1.5 * period_s:
+            spread = [max(w[j] for w in window) - min(w[j] for w in window) for j in (1, 2)]
+            if max(spread) <= REST_SPREAD_RAD:
+                return None, waited
+            if waited >= max_s:
+                return LoopResult("aborted", f"the leg did not come to rest within {max_s:g} s (over the last "
+                                  f"{REST_WINDOW_S:g} s the hip moved {spread[0]:.3f} rad, the knee {spread[1]:.3f} rad); "
+                                  "nothing was commanded: start again when it hangs still", 0, 0.0,
+                                  fault="not_at_rest"), waited
+        time.sleep(period_s)
+
+
 def run_session(
     config: SessionConfig,
     out_dir: str | Path,
@@ -359,10 +400,18 @@ def run_session(
     device.open()
     approach = None
     early: LoopResult | None = None
+    rest_wait = 0.0
+    if getattr(device, "realtime", False) and getattr(device, "starts_vented", False) and config.rest_wait_s > 0.0:
+        # Nothing is commanded yet (the regulators are vented): the leg may still swing from a
+        # stop just before; the pre-load and the approach start from a leg at rest.
+        try:
+            early, rest_wait = wait_for_rest(device, period, config.rest_wait_s, stop, soft_stop)
+        except DeviceFault as error:
+            early = LoopResult("aborted", error.reason, 0, 0.0, fault=error.kind)
     # From vented regulators (a rig) the pressures ramp up first, the leg held where it is: an
     # approach is then always planned, its hold being the pre-load (ControlLoop preload_s).
     preload_s = config.preload_s if getattr(device, "starts_vented", False) else 0.0
-    if preload_s > 0.0 or (config.approach is not False and not at_reference):
+    if early is None and (preload_s > 0.0 or (config.approach is not False and not at_reference)):
         try:
             m0 = device.read()
             r0 = traj.sample(0.0)
@@ -403,7 +452,8 @@ def run_session(
         },
         request=config.model_dump(mode="json"),
         feasibility={"worst_capacity_margin": prep.feasibility.worst_capacity_margin},
-        plan={"approach_s": reference.approach_s, "preload_s": preload_s, "retreat": config.retreat,
+        plan={"rest_wait_s": round(rest_wait, 3), "approach_s": reference.approach_s, "preload_s": preload_s,
+              "retreat": config.retreat,
               "retreat_s": config.retreat_s},
     )
     write_meta(folder / "meta.json", meta.to_json_dict())

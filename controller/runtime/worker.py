@@ -213,9 +213,20 @@ def _vent_probe(device, on_vent: Callable[[], None]):
     from controller.interface.device import Device
 
     class VentProbe(Device):
+        """Everything the device is and does (kind, clock, whether it starts vented, what its
+        sensors read, its link), but a vent is also recorded."""
+
         kind = device.kind
         realtime = device.realtime
         clock = device.clock
+        starts_vented = getattr(device, "starts_vented", False)
+
+        def __getattr__(self, name: str):  # link_state, fault_time, ... of the wrapped device
+            return getattr(device, name)
+
+        @property
+        def sensor_range_rad(self):
+            return device.sensor_range_rad
 
         def open(self) -> None:
             device.open()

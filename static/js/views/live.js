@@ -165,7 +165,9 @@ export async function mount(root, ctx) {
     if (!stream.connected) return "Live stream lost, reconnecting… Stop and Emergency stop still work.";
     if (!session.id) return "No session running. Start one from the Set-up view.";
     const parts = [`Session ${session.id}: ${session.status || "…"}`];
-    if (ACTIVE.has(session.status)) {
+    if (session.status === "pending") {
+      parts.push("preparing: nothing is commanded yet (on the rig it first waits until the leg hangs still)");
+    } else if (ACTIVE.has(session.status)) {
       if (session.phase) parts.push(`phase: ${session.phase}`);
       if (session.time_s !== null) parts.push(`elapsed ${fmt(session.time_s, 1)} s`);
       const left = remainingS();
