@@ -410,7 +410,8 @@ def test_a_command_line_session_has_no_approach_or_retreat(tmp_path):
     result = run_session(SessionConfig(trajectory=SINE, duration_s=0.5), tmp_path)
     log = read_log(result.folder)
     assert set(log.phase) == {"run"} and len(log) == 101
-    assert result.meta["plan"] == {"approach_s": 0.0, "preload_s": 0.0, "retreat": False, "retreat_s": 2.0}
+    assert result.meta["plan"] == {"rest_wait_s": 0.0, "approach_s": 0.0, "preload_s": 0.0, "retreat": False,
+                                   "retreat_s": 2.0}
 
 
 def test_meta_json_is_the_models_dump_and_reads_back(tmp_path):

@@ -227,9 +227,9 @@ def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vent
 
 
 @pytest.mark.parametrize("fault, kind", [
-    ("stuck:hip@1.5", "stuck_sensor"),
-    ("out_of_range:knee@1.5", "sensor_out_of_range"),
-    ("supply@1.5", "device_reported"),
+    ("stuck:hip@2.5", "stuck_sensor"),
+    ("out_of_range:knee@2.5", "sensor_out_of_range"),
+    ("supply@2.5", "device_reported"),
 ])
 def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fault, kind):
     with emulator_thread(faults=[parse_emulator_fault(fault)]) as emu:
@@ -246,9 +246,10 @@ def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fa
         # the first command resets it); the adapter's vent ends it
         assert "watchdog" not in events[last_reset:] and events[-1] == "vent", events
     log = read_log(result.folder / "log.csv")
-    # the fault comes 1.5 s after the device's reset (the loop starts after it): the log holds the
-    # session up to the fault
-    assert len(log) == result.loop.periods and log.time_s[-1] >= 1.0
+    # the fault comes 2.5 s after the device's reset; the loop starts after it and the wait for the
+    # leg to rest (and up to half a second of preparing): the log holds the session up to the fault
+    waited = result.meta["plan"]["rest_wait_s"]
+    assert len(log) == result.loop.periods and log.time_s[-1] >= 2.5 - waited - 0.5, (waited, log.time_s[-1])
 
 
 def test_no_state_at_open_is_a_link_lost_abort(tmp_path):
