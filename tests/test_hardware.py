@@ -9,6 +9,7 @@ watchdog, 50 ms host link timeout) and from what real-time delay explains, never
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import re
@@ -232,19 +233,20 @@ def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vent
     ("supply@2.5", "device_reported"),
 ])
 def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fault, kind):
-    with emulator_thread(faults=[parse_emulator_fault(fault)]) as emu:
-        device = _adapter(emu.address)
+    parse_emulator_fault(fault)  # what the command line will be given is a fault it knows
+    events_file = tmp_path / "events.jsonl"
+    with emulator_process("--fault", fault, "--events", str(events_file)) as (proc, address):
+        device = _adapter(address)
         # the loop's own stuck-sensor check is off: the adapter's (commands moving) must see it
         result = run_session(_config(fault.split("@")[0].replace(":", "-"), duration_s=4.0, stuck_sensor_s=None),
                              tmp_path, device=device)
         time.sleep(0.05)
-        assert result.loop.ended == "aborted" and result.loop.fault == kind, result.loop.reason
-        assert emu.latched and emu.latch_status & proto.STATUS_VENT_REQUESTED  # the adapter's vent arrived
-        events = [w for _, w in emu.events]
-        last_reset = len(events) - 1 - events[::-1].index("reset")
-        # no watchdog vent in the session (one while it prepared is possible on a loaded computer:
-        # the first command resets it); the adapter's vent ends it
-        assert "watchdog" not in events[last_reset:] and events[-1] == "vent", events
+    assert result.loop.ended == "aborted" and result.loop.fault == kind, result.loop.reason
+    events = [json.loads(line)["event"] for line in events_file.read_text().splitlines()]
+    last_reset = len(events) - 1 - events[::-1].index("reset")
+    # no watchdog vent in the session (one while it prepared is possible on a loaded computer: the
+    # first command resets it); the adapter's vent ends it ("vent": a vent command latched it)
+    assert "watchdog" not in events[last_reset:] and events[-1] == "vent", events
     log = read_log(result.folder / "log.csv")
     # the fault comes 2.5 s after the device's reset; the loop starts after it and the wait for the
     # leg to rest (and up to half a second of preparing): the log holds the session up to the fault
