@@ -443,6 +443,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                  address=args.device_address, device_params=args.device_params)
         except DeviceError as error:
             raise CliError(str(error)) from None
+        print(f"rig       {args.device_address or 'the device file'}: waiting for the leg to hang still (up to "
+              f"{config.rest_wait_s:g} s), then pre-load and approach", file=sys.stderr, flush=True)
     elif args.device_address or args.device_params:
         raise CliError("--device-address and --device-params need --device hardware")
     try:
