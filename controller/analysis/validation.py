@@ -360,6 +360,12 @@ def make_figures(summary: dict, folder: Path, params: OrthosisParams, pool=None)
         _overview_figure(summary, folder)
 
 
+# Fixed margins instead of tight_layout (which draws every figure once more to measure it: a
+# third of the figures' time): room for the long angle label, the titles and the time axis.
+_ONE_AXES = dict(left=0.08, right=0.98, bottom=0.12, top=0.91)
+_FOUR_AXES = dict(left=0.07, right=0.98, bottom=0.08, top=0.91, wspace=0.25, hspace=0.35)
+
+
 def _pyplot():
     import matplotlib
 
@@ -383,7 +389,7 @@ def _controller_figures(controller: str, rows: list[dict], folder: Path, links) 
         for ax, key, letter in zip(axes.ravel(), sines, "abcd"):
             _plot_joints(ax, logs[key], mine[key]["title"], letter)
         fig.suptitle(f"Sine trajectories, {controller} controller")
-        fig.tight_layout()
+        fig.subplots_adjust(**_FOUR_AXES)
         fig.savefig(out / "sine.png", dpi=110)
         plt.close(fig)
     for key, name in (("square_0.5hz", "square"), ("walk_2s", "walk"), ("mismatch_0.5hz", "mismatch"),
@@ -391,7 +397,7 @@ def _controller_figures(controller: str, rows: list[dict], folder: Path, links) 
         if key in logs:
             fig, ax = plt.subplots(figsize=(9, 4.5))
             _plot_joints(ax, logs[key], f"{mine[key]['title']}, {controller}", None)
-            fig.tight_layout()
+            fig.subplots_adjust(**_ONE_AXES)
             fig.savefig(out / f"{name}.png", dpi=110)
             plt.close(fig)
     if "walk_2s" in logs:
