@@ -40,9 +40,14 @@ def viser_client_dir() -> Path:
 # page it is served in gets this shim first: replaceState that cannot run does nothing. And the
 # client (re)connects only while its document has the focus, which a frame in the dashboard's
 # page rarely has (the therapist works in the page): it is a display, so it always may.
+# In a frame narrower than 576 px viser shows its control panel as a bottom sheet, open, over the
+# leg (the desktop panel is minimized by the server); the scene registers no controls, so the
+# sheet only hides the view: it is not shown.
 _SHIM = (b"<script>(function(){var h=window.history,r=h.replaceState.bind(h);"
          b"h.replaceState=function(){try{return r.apply(null,arguments);}catch(e){}};"
-         b"document.hasFocus=function(){return true;};})();</script>")
+         b"document.hasFocus=function(){return true;};})();</script>"
+         b"<style>.mantine-Paper-root[style*='position: fixed'][style*='bottom: 0px'][style*='width: 20em']"
+         b"{display:none !important}</style>")
 _PAGE: dict = {}
 
 

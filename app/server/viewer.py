@@ -58,7 +58,7 @@ VIEWER_HOST = "127.0.0.1"
 
 # Initial camera: a side view of the sagittal plane (x forward to the right, up up). viewer.js
 # passes the same numbers in the client's URL.
-CAMERA_POSITION = (0.05, -1.9, -0.3)
+CAMERA_POSITION = (0.05, -1.45, -0.35)
 CAMERA_LOOK_AT = (0.05, 0.0, -0.42)
 CAMERA_UP = (0.0, 0.0, 1.0)
 

@@ -21,7 +21,7 @@ export function viewerOrigin() {
 // direction) to the right, z up; the hip at the origin, the ankle path about 0.5-0.8 m below.
 // The server sets the same initial camera (app/server/viewer.py CAMERA_*).
 export const CAMERA = {
-  initialCameraPosition: [0.05, -1.9, -0.3],
+  initialCameraPosition: [0.05, -1.45, -0.35],
   initialCameraLookAt: [0.05, 0.0, -0.42],
   initialCameraUp: [0.0, 0.0, 1.0],
 };
