@@ -77,6 +77,15 @@ def test_signed_in_page_shows_the_live_leg(signed_in, dashboard):
         page.wait_for_timeout(100)
         relay = _state(dashboard)["relay"]
     assert relay["connections"] == 1 and len(frames) == relay["to_browser_messages"]
+    # In a frame as narrow as the dashboard's, viser shows its control panel as a bottom sheet,
+    # open over the leg; the relay's page hides it (it holds no control of ours), the canvas stays.
+    page.set_viewport_size({"width": 500, "height": 420})
+    page.wait_for_timeout(500)
+    sheet = page.evaluate("""() => [...document.querySelectorAll('.mantine-Paper-root')]
+        .filter(e => e.style.position === 'fixed' && e.style.bottom === '0px')
+        .map(e => getComputedStyle(e).display)""")
+    assert sheet and all(d == "none" for d in sheet), sheet
+    assert page.locator("canvas").first.is_visible()
     # The screenshot (an artifact, not a check) once the session is over: a software-rendered
     # WebGL page busy with 40 updates/s can keep a screenshot waiting past its timeout.
     try:
