@@ -72,3 +72,25 @@ def test_a_stop_while_waiting_ends_it_stopped():
     early, waited = wait_for_rest(SwingingLeg(0.1, 0.0), PERIOD_S, 10.0, stop=stop)
     assert early.ended == "stopped" and early.periods == 0
     assert time.monotonic() - t0 < 1.0  # at once, not at the end of the wait
+
+
+def test_the_rest_criterion_is_the_rig_s_own_from_its_device_file():
+    from controller.devices import make_device
+    from controller.devices.device_params import DeviceParams, load_device_params
+    from controller.model.params import default_params
+
+    dp = load_device_params()
+    assert make_device("hardware", default_params(), PERIOD_S, address="127.0.0.1:9").rest_criterion == (
+        dp.supervision.rest_window_s, dp.supervision.rest_spread_rad) == (REST_WINDOW_S, REST_SPREAD_RAD)
+    noisy = DeviceParams.model_validate({**dp.model_dump(), "supervision": {
+        **dp.supervision.model_dump(), "rest_window_s": 0.3, "rest_spread_rad": 0.25}})
+    rig = make_device("hardware", default_params(), PERIOD_S, address="127.0.0.1:9", device_params=noisy)
+    assert rig.rest_criterion == (0.3, 0.25)
+
+    class NoisyLeg(SwingingLeg):  # a swing of 0.1 rad is within this rig's 0.25 rad: at rest
+        rest_criterion = (0.3, 0.25)
+
+    early, waited = wait_for_rest(NoisyLeg(0.1, 0.0), PERIOD_S, 5.0)
+    assert early is None and waited < 0.3 + 0.5
+    early, _ = wait_for_rest(SwingingLeg(0.1, 0.0), PERIOD_S, 1.0)  # the default: still swinging
+    assert early is not None and early.fault == "not_at_rest" and "within 0.02 rad" in early.reason

@@ -154,6 +154,10 @@ class Potentiometers(_Strict):
 class SensorSupervision(_Strict):
     stuck_sensor_s: Annotated[float | None, Field(gt=0.0, le=60.0)] = 0.3
     stuck_command_mpa: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    # before a session (vented): the leg rests when each joint stays within rest_spread_rad over
+    # the last rest_window_s (about half the hanging leg's swing period; above the sensors' noise)
+    rest_window_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.75
+    rest_spread_rad: Annotated[float, Field(gt=0.0, le=0.5)] = 0.02
 
 
 class DeviceParams(_Strict):

@@ -127,6 +127,10 @@ class HardwareDevice(Device):
     def sensor_range_rad(self):
         return self._range
 
+    @property
+    def rest_criterion(self) -> tuple[float, float]:
+        return (self.dp.supervision.rest_window_s, self.dp.supervision.rest_spread_rad)
+
     def open(self) -> None:
         if self._running:
             return

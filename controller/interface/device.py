@@ -179,6 +179,12 @@ class Device(ABC):
         """What the angle sensors can read, per joint (None: any finite number)."""
         return None
 
+    @property
+    def rest_criterion(self) -> tuple[float, float] | None:
+        """(window_s, spread_rad): before a session, the leg rests when each joint stays within
+        spread_rad over the last window_s (a rig's device file says; None: the session's default)."""
+        return None
+
     def link_summary(self) -> dict | None:
         """The link to the device, for a live display: None for a device without one (a simulator).
         A device with a link returns LINK_SUMMARY_KEYS (connected, round trip p50/p99 [ms], state

@@ -47,9 +47,10 @@ from controller.control.trajectories import SineTrajectory, SquareTrajectory, Tr
 
 
 # Before a rig's session (vented, nothing commanded): the leg rests when each joint has moved at
-# most REST_SPREAD_RAD over the last REST_WINDOW_S. The window is half the hanging leg's swing
-# period (about 1.5 s for the model), so that a swing is not taken for rest at its turning point;
-# what may remain swings then by at most ~0.015 rad, half the range-of-motion tolerance.
+# most REST_SPREAD_RAD over the last REST_WINDOW_S (the defaults; a rig's device file has its
+# own, [supervision]). The window is half the hanging leg's swing period (about 1.5 s for the
+# model), so that a swing is not taken for rest at its turning point; what may remain swings
+# then by at most ~0.015 rad, half the range-of-motion tolerance.
 DEFAULT_REST_WAIT_S = 20.0  # the model's lightly damped leg, released 0.3 rad away, rests after 9-11 s
 REST_WINDOW_S = 0.75
 REST_SPREAD_RAD = 0.02
@@ -328,10 +329,12 @@ class _Recorder:
 
 def wait_for_rest(device: Device, period_s: float, max_s: float, stop: StopSignal | None = None,
                   soft_stop: StopSignal | None = None) -> tuple[LoopResult | None, float]:
-    """Read a real-time device until the leg rests: each joint within REST_SPREAD_RAD over the
-    last REST_WINDOW_S. Returns (None, seconds waited) when it rests; else (the early end, seconds
+    """Read a real-time device until the leg rests: each joint within the spread over the last
+    window (``device.rest_criterion``, from a rig's device file; else REST_WINDOW_S and
+    REST_SPREAD_RAD). Returns (None, seconds waited) when it rests; else (the early end, seconds
     waited): ``stopped`` on a stop, ``aborted`` (``not_at_rest``) when it still moves after
     ``max_s``. Nothing is commanded meanwhile. A device fault propagates."""
+    window_s, spread_rad = getattr(device, "rest_criterion", None) or (REST_WINDOW_S, REST_SPREAD_RAD)
     t0 = time.monotonic()
     window: list[tuple[float, float, float]] = []
     while True:
@@ -341,17 +344,17 @@ def wait_for_rest(device: Device, period_s: float, max_s: float, stop: StopSigna
             return LoopResult("stopped", "stopped before the start (waiting for the leg to rest)", 0, 0.0), waited
         m = device.read()
         window.append((now, m.hip_rad, m.knee_rad))
-        while window and window[0][0] < now - REST_WINDOW_S:
+        while window and window[0][0] < now - window_s:
             window.pop(0)
-        if window and now - window[0][0] >= REST_WINDOW_S - 1.5 * period_s:
+        if window and now - window[0][0] >= window_s - 1.5 * period_s:
             spread = [max(w[j] for w in window) - min(w[j] for w in window) for j in (1, 2)]
-            if max(spread) <= REST_SPREAD_RAD:
+            if max(spread) <= spread_rad:
                 return None, waited
             if waited >= max_s:
                 return LoopResult("aborted", f"the leg did not come to rest within {max_s:g} s (over the last "
-                                  f"{REST_WINDOW_S:g} s the hip moved {spread[0]:.3f} rad, the knee {spread[1]:.3f} rad); "
-                                  "nothing was commanded: start again when it hangs still", 0, 0.0,
-                                  fault="not_at_rest"), waited
+                                  f"{window_s:g} s the hip moved {spread[0]:.3f} rad, the knee {spread[1]:.3f} rad; "
+                                  f"at rest: within {spread_rad:g} rad); nothing was commanded: start again when it "
+                                  "hangs still", 0, 0.0, fault="not_at_rest"), waited
         time.sleep(period_s)
 
 

@@ -228,6 +228,10 @@ def _vent_probe(device, on_vent: Callable[[], None]):
         def sensor_range_rad(self):
             return device.sensor_range_rad
 
+        @property
+        def rest_criterion(self):
+            return device.rest_criterion
+
         def open(self) -> None:
             device.open()
 
