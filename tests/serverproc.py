@@ -191,6 +191,26 @@ def wait_run_phase(client, session_id: str, timeout_s: float = 30.0) -> None:
         time.sleep(0.05)
 
 
+def sine_session(client, patient_id: str, frequency_hz: float, base_force_n: float | None = None,
+                 stop_after_s: float | None = None, timeout_s: float = 40.0) -> str:
+    """A sine session of the patient over REST, to its end: 2 s and ``completed``; or, with
+    ``stop_after_s``, a soft stop that long into its run phase, ``stopped``. Returns its id."""
+    body = {"trajectory": {"kind": "sine", "frequency_hz": frequency_hz}, "patient_id": patient_id,
+            "duration_s": 2.0 if stop_after_s is None else 30.0}
+    if base_force_n is not None:
+        body["base_force_n"] = base_force_n
+    r = client.post("/api/sessions", json=body)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    if stop_after_s is not None:
+        wait_run_phase(client, sid)  # past the approach
+        time.sleep(stop_after_s)
+        assert client.post(f"/api/sessions/{sid}/stop").json()["stopped"]
+    done = wait_status(client, sid, ("completed", "stopped", "aborted", "interrupted"), timeout_s)
+    assert done["status"] == ("completed" if stop_after_s is None else "stopped"), done
+    return sid
+
+
 def quantile(values: list[float], q: float) -> float:
     values = sorted(values)
     return values[min(len(values) - 1, max(0, int(round(q * len(values))) - 1))] if values else float("nan")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 
 import numpy as np
 import pytest
@@ -52,19 +51,7 @@ def setup(tmp_path_factory):
         ids = []
         for patient, freq, force, stop in (("p-prog", 1.0, None, False), ("p-prog", 0.5, 70.0, True),
                                            ("p-other", 1.0, None, False)):
-            body = {"trajectory": {"kind": "sine", "frequency_hz": freq}, "duration_s": 2.0 if not stop else 30.0,
-                    "patient_id": patient}
-            if force is not None:
-                body["base_force_n"] = force
-            r = c.post("/api/sessions", json=body)
-            assert r.status_code == 201, r.text
-            sid = r.json()["id"]
-            if stop:
-                serverproc.wait_run_phase(c, sid)  # past the approach
-                time.sleep(2.0)
-                assert c.post(f"/api/sessions/{sid}/stop").json()["stopped"]
-            done = wait_status(c, sid, ("completed", "stopped", "aborted", "interrupted"))
-            assert done["status"] == ("stopped" if stop else "completed"), done
+            sid = serverproc.sine_session(c, patient, freq, force, stop_after_s=2.0 if stop else None)
             app.state.manager.wait_idle(15.0)
             ids.append(sid)
         yield c, root, ids

@@ -41,10 +41,6 @@ def parse_log(text: str) -> dict:
             for j, name in enumerate(header)}
 
 
-def wait_status(client, sid, statuses, timeout_s=40.0):
-    return serverproc.wait_status(client, sid, statuses, timeout_s)
-
-
 @pytest.fixture(scope="module")
 def sessions(dashboard):
     """Three sessions of PATIENT (run over REST), with their logs, metas and summaries."""
@@ -52,24 +48,12 @@ def sessions(dashboard):
         assert c.post("/api/patients", json={"id": PATIENT, "display_name": "History test"}).status_code == 201
         out = []
         for freq, force, stop in ((1.0, None, False), (0.5, 70.0, True), (0.8, None, False)):
-            body = {"trajectory": {"kind": "sine", "frequency_hz": freq}, "duration_s": 20.0 if stop else 2.0,
-                    "patient_id": PATIENT}
-            if force is not None:
-                body["base_force_n"] = force
-            r = c.post("/api/sessions", json=body)
-            assert r.status_code == 201, r.text
-            sid = r.json()["id"]
-            if stop:
-                serverproc.wait_run_phase(c, sid)  # past the approach
-                time.sleep(1.5)
-                assert c.post(f"/api/sessions/{sid}/stop").json()["stopped"]
-            done = wait_status(c, sid, ("completed", "stopped", "aborted", "interrupted"))
-            assert done["status"] == ("stopped" if stop else "completed"), done
+            sid = serverproc.sine_session(c, PATIENT, freq, force, stop_after_s=1.5 if stop else None)
             deadline = time.monotonic() + 10  # the server has let the session go (the device is free)
             while c.get("/api/sessions?status=running").json()["total"] and time.monotonic() < deadline:
                 time.sleep(0.05)
             log = parse_log(c.get(f"/api/sessions/{sid}/log.csv").text)
-            out.append({"id": sid, "status": done["status"], "frequency_hz": freq, "base_force_n": force or 60.0,
+            out.append({"id": sid, "status": "stopped" if stop else "completed", "frequency_hz": freq, "base_force_n": force or 60.0,
                         "log": log, "meta": c.get(f"/api/sessions/{sid}/meta.json").json(),
                         "summary": c.get(f"/api/sessions/{sid}/summary").json()})
             time.sleep(1.1)  # distinct start seconds (session ids and the progress' time axis)
