@@ -55,6 +55,7 @@ DEFAULT_REST_WAIT_S = 20.0  # the model's lightly damped leg, released 0.3 rad a
 REST_WINDOW_S = 0.75
 REST_SPREAD_RAD = 0.02
 
+
 class SessionError(ValueError):
     """A session that cannot start; the message says why (one line)."""
 
@@ -456,8 +457,7 @@ def run_session(
         request=config.model_dump(mode="json"),
         feasibility={"worst_capacity_margin": prep.feasibility.worst_capacity_margin},
         plan={"rest_wait_s": round(rest_wait, 3), "approach_s": reference.approach_s, "preload_s": preload_s,
-              "retreat": config.retreat,
-              "retreat_s": config.retreat_s},
+              "retreat": config.retreat, "retreat_s": config.retreat_s},
     )
     write_meta(folder / "meta.json", meta.to_json_dict())
     log = LogWriter(folder / "log.csv", threaded=bool(getattr(device, "realtime", False)), phase=True)
