@@ -306,6 +306,8 @@ def test_a_pause_of_the_host_is_not_a_lost_link_but_real_silence_after_it_is():
             link = device.link_state()
             assert link["host_pauses"] >= 1 and link["host_pause_max_ms"] >= 0.8 * pause_s * 1000, link
             assert link["connected"] and link["fault"] is None
+            # the states that waited through the pause were taken in order (one reader of the socket)
+            assert link["bad_datagrams"] == 0, link
             emu.stop()  # the device is gone; this host keeps running and watching
             with pytest.raises(LinkLost, match="no valid state"):
                 while True:

@@ -85,7 +85,7 @@ class HardwareDevice(Device):
         self._range = self.dp.sensor_range_rad
         self._sock: socket.socket | None = None
         self._lock = threading.Lock()  # sending
-        self._rx_lock = threading.Lock()  # taking a state (the receiver thread, or read() draining)
+        self._rx_lock = threading.Lock()  # taking a state (the receiver thread, the socket's only reader)
         self._running = False
         self._thread: threading.Thread | None = None
         self._reset_state()
@@ -245,18 +245,16 @@ class HardwareDevice(Device):
     def _check_silence(self, latest: tuple[proto.State, float], now: float):
         """The latest state is older than the limit: is the link silent, or was this host paused?
 
-        States waiting in the socket's buffer prove the device alive (this process was late, not
-        the link; the lateness is the pacer's to report). Silence counts only while the host was
-        watching: after a pause of its own (the device, or an emulator in this process, may have
-        been paused with it), the host keeps watching until the silence it saw reaches the limit,
-        or a fresh state arrives. A pause beyond UNWATCHED_MAX_S is a lost link whatever caused it
-        (the device's watchdog has vented by then anyway).
+        Silence counts only while the host was watching: after a pause of its own (the device, or
+        an emulator in this process, may have been paused with it), the host keeps watching until
+        the silence it saw reaches the limit, or a fresh state arrives. Only the receiver thread
+        reads the socket (two readers would take states out of order): waiting here lets it run,
+        and states waiting in the socket's buffer then prove the device alive (this process was
+        late, not the link; the lateness is the pacer's to report). A pause beyond UNWATCHED_MAX_S
+        is a lost link whatever caused it (the device's watchdog has vented by then anyway).
         """
         host, port = self.address
-        self._drain()
-        latest = self._latest
         st, recv_t = latest
-        now = time.monotonic()
         age = now - recv_t
         while age > self.state_timeout_s:
             unwatched = self._unwatched(now)
@@ -266,9 +264,7 @@ class HardwareDevice(Device):
                 self._raise(LinkLost(f"no valid state from {host}:{port} for {age * 1000:.0f} ms "
                                      f"(limit {self.state_timeout_s * 1000:.0f} ms{paused})"), now)
             time.sleep(0.0005)
-            self._drain()
-            latest = self._latest
-            st, recv_t = latest
+            st, recv_t = self._latest
             now = time.monotonic()
             age = now - recv_t
         return st, recv_t, now, age
@@ -297,18 +293,6 @@ class HardwareDevice(Device):
                 self.commands_sent += 1
             except OSError:  # e.g. nobody listening (ICMP port unreachable): the state side sees it
                 self.send_errors += 1
-
-    def _drain(self) -> None:
-        sock = self._sock
-        while sock is not None:
-            try:
-                data = sock.recv(2048, socket.MSG_DONTWAIT)
-            except (BlockingIOError, InterruptedError, socket.timeout):
-                return
-            except OSError:
-                return
-            with self._rx_lock:
-                self._on_datagram(data, time.monotonic())
 
     def _receive_loop(self) -> None:
         sock = self._sock
