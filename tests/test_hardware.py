@@ -33,8 +33,7 @@ from controller.interface.device import DeviceError, DeviceFault, LinkLost
 from controller.model.facts import MUSCLE_NAMES as MUSCLES, PAPER_SINE_RAD
 from controller.model.params import default_params
 from controller.runtime.logs import read_log
-from controller.runtime.session import (DEFAULT_REST_WAIT_S, REST_SPREAD_RAD, REST_WINDOW_S, SessionConfig,
-                                        TrajectorySpec, run_session)
+from controller.runtime.session import DEFAULT_REST_WAIT_S, REST_SPREAD_RAD, SessionConfig, TrajectorySpec, run_session
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 200.0
@@ -100,14 +99,31 @@ def _rmse_bound(rmse_sim: float, delay_s: float, amplitude_rad: float, frequency
     return rmse_sim + amplitude_rad * 2 * math.pi * frequency_hz * delay_s / math.sqrt(2) + 0.001
 
 
+def _rig_try(run_once, tries: int = 3):
+    """``run_once(k)`` runs try k of a rig session (its own emulator, its own session name) and
+    returns its result, or (result, ...). A try that ended link_lost because this host itself was
+    paused past the adapter's limit (its reason says so: a freeze of the whole machine, the
+    emulator's process with it, measured at 0.4 s on this shared VM) tells nothing about the code
+    under test: another try is made. Every other ending is the try's verdict."""
+    for k in range(tries):
+        out = run_once(k)
+        result = out[0] if isinstance(out, tuple) else out
+        if not (result.loop.fault == "link_lost" and "this host was paused" in (result.loop.reason or "")):
+            break
+    return out
+
+
 # ------------------------------------------------------------------ sessions
 def test_session_through_adapter_and_emulator_tracks_like_the_simulator(tmp_path):
     params = default_params()
     sim = run_session(_config("sim", device="simulator"), tmp_path,
                       device=make_device("simulator", params, 1.0 / RATE_HZ))  # batch, from rest, same approach
     assert sim.loop.ended == "completed"
-    with emulator_process() as (proc, address):
-        hw = run_session(_config("hw"), tmp_path, device=_adapter(address))
+    def once(k):
+        with emulator_process() as (proc, address):
+            return run_session(_config(f"hw{k or ''}"), tmp_path, device=_adapter(address))
+
+    hw = _rig_try(once)
     assert hw.loop.ended == "completed", hw.loop.reason
     assert hw.meta["device"]["kind"] == "hardware" and hw.meta["plan"]["approach_s"] > 0
     link = hw.meta["device"]["link"]
@@ -129,8 +145,11 @@ def test_session_through_adapter_and_emulator_tracks_like_the_simulator(tmp_path
 
 
 def test_five_percent_datagram_loss_completes_and_is_reported(tmp_path):
-    with emulator_process("--loss", "0.05", "--seed", "3") as (proc, address):
-        hw = run_session(_config("lossy", duration_s=2.5), tmp_path, device=_adapter(address))
+    def once(k):
+        with emulator_process("--loss", "0.05", "--seed", "3") as (proc, address):
+            return run_session(_config(f"lossy{k or ''}", duration_s=2.5), tmp_path, device=_adapter(address))
+
+    hw = _rig_try(once)
     assert hw.loop.ended == "completed", hw.loop.reason
     link = hw.meta["device"]["link"]
     # binomial: ~1700 states, ~700 commands at p = 0.05; 4 sigma either side
@@ -234,13 +253,17 @@ def test_host_killed_mid_session_the_emulator_vents_within_100_ms_and_stays_vent
 ])
 def test_sensor_and_device_faults_abort_the_session_with_their_kind(tmp_path, fault, kind):
     parse_emulator_fault(fault)  # what the command line will be given is a fault it knows
-    events_file = tmp_path / "events.jsonl"
-    with emulator_process("--fault", fault, "--events", str(events_file)) as (proc, address):
-        device = _adapter(address)
-        # the loop's own stuck-sensor check is off: the adapter's (commands moving) must see it
-        result = run_session(_config(fault.split("@")[0].replace(":", "-"), duration_s=4.0, stuck_sensor_s=None),
-                             tmp_path, device=device)
-        time.sleep(0.05)
+    def once(k):
+        events_file = tmp_path / f"events{k}.jsonl"
+        with emulator_process("--fault", fault, "--events", str(events_file)) as (proc, address):
+            device = _adapter(address)
+            # the loop's own stuck-sensor check is off: the adapter's (commands moving) must see it
+            name = fault.split("@")[0].replace(":", "-") + (f"-{k}" if k else "")
+            result = run_session(_config(name, duration_s=4.0, stuck_sensor_s=None), tmp_path, device=device)
+            time.sleep(0.05)
+        return result, events_file
+
+    result, events_file = _rig_try(once)
     assert result.loop.ended == "aborted" and result.loop.fault == kind, result.loop.reason
     events = [json.loads(line)["event"] for line in events_file.read_text().splitlines()]
     last_reset = len(events) - 1 - events[::-1].index("reset")
@@ -322,17 +345,28 @@ SWINGING = ("--start", "1.25", "0.6")  # released 0.32 rad from the hanging hip,
 
 
 def test_a_rig_session_waits_for_a_swinging_leg_to_rest_then_runs(tmp_path):
-    with emulator_process(*SWINGING) as (proc, address):
-        result = run_session(_config("swinging", duration_s=1.5), tmp_path, device=_adapter(address))
+    def once(k):
+        with emulator_process(*SWINGING) as (proc, address):
+            return run_session(_config(f"swinging{k or ''}", duration_s=1.5), tmp_path, device=_adapter(address))
+
+    result = _rig_try(once)
     assert result.loop.ended == "completed", result.loop.reason
     waited = result.meta["plan"]["rest_wait_s"]
     # a lightly damped leg (0.3 / 0.1 N m s/rad, a 1.5 s swing) released 0.3 rad away swings for
     # several periods
     assert 3.0 < waited < DEFAULT_REST_WAIT_S, waited
     log = read_log(result.folder / "log.csv")
-    first = {j: log.columns[f"{j}_rad"][:int(REST_WINDOW_S * RATE_HZ)] for j in ("hip", "knee")}
-    # it started from a leg at rest: as still through the pre-load's first window (sensor noise 2 mrad)
-    assert max(float(v.max() - v.min()) for v in first.values()) < REST_SPREAD_RAD + 0.005, first
+    # It started from a leg at rest. A swing left within the rest rule has an amplitude of at most
+    # REST_SPREAD_RAD (a half-period window of a sine spans at least its amplitude), so it moves at
+    # most A w 50 ms between the means of the log's first two 50 ms (the pre-load's forces still
+    # below 1 %); the sensors' noise (2 mrad) adds 4 sigma of the difference of two 10-sample means.
+    # (Released 0.3 rad away and not waited for, the leg would move up to 60 mrad.)
+    n = int(0.05 * RATE_HZ)
+    bound = REST_SPREAD_RAD * 2 * math.pi / 1.5 * 0.05 + 4 * 0.002 * math.sqrt(2 / n)
+    for j in ("hip", "knee"):
+        x = log.columns[f"{j}_rad"]
+        moved = abs(float(x[n:2 * n].mean() - x[:n].mean()))
+        assert moved < bound, (j, moved, bound, x[:2 * n])
 
 
 def test_a_leg_that_does_not_rest_ends_the_session_before_anything_is_commanded(tmp_path):
