@@ -48,8 +48,9 @@ RTT_WINDOW = 2000  # round trips kept for the quantiles
 LIVE_RTT_WINDOW = 200  # the latest round trips, for the live display (about a second at 200 Hz)
 SEND_RING = 4096  # send times kept for matching echoes
 # The receiver wakes at least every 2 ms (its socket timeout). A longer gap between its wakes is a
-# pause of this process or of the machine (a collector pass, CPU steal), not of the link: silence
-# the host did not watch is not counted towards the link-loss limit, up to UNWATCHED_MAX_S.
+# pause of this process or of the machine (a collector pass, CPU steal, a long computation holding
+# the interpreter), not of the link: silence the host did not watch is not counted towards the
+# link-loss limit; a receiver kept from running for UNWATCHED_MAX_S is a lost link.
 RX_PAUSE_S = 0.01
 UNWATCHED_MAX_S = 0.25
 
@@ -250,8 +251,8 @@ class HardwareDevice(Device):
         the silence it saw reaches the limit, or a fresh state arrives. Only the receiver thread
         reads the socket (two readers would take states out of order): waiting here lets it run,
         and states waiting in the socket's buffer then prove the device alive (this process was
-        late, not the link; the lateness is the pacer's to report). A pause beyond UNWATCHED_MAX_S
-        is a lost link whatever caused it (the device's watchdog has vented by then anyway).
+        late, not the link; the lateness is the pacer's to report). A receiver that does not run
+        for UNWATCHED_MAX_S is a lost link whatever stops it.
         """
         host, port = self.address
         st, recv_t = latest
@@ -259,7 +260,9 @@ class HardwareDevice(Device):
         while age > self.state_timeout_s:
             unwatched = self._unwatched(now)
             silence = age - unwatched
-            if silence > self.state_timeout_s or age > self.state_timeout_s + UNWATCHED_MAX_S:
+            # (a receiver that has not run for UNWATCHED_MAX_S now, while this thread runs, is stuck;
+            # one that ran again takes the states that waited for it before this loop looks again)
+            if silence > self.state_timeout_s or now - self._rx_wake > UNWATCHED_MAX_S:
                 paused = f"; this host was paused for {unwatched * 1000:.0f} ms of it" if unwatched > 0.0005 else ""
                 self._raise(LinkLost(f"no valid state from {host}:{port} for {age * 1000:.0f} ms "
                                      f"(limit {self.state_timeout_s * 1000:.0f} ms{paused})"), now)
