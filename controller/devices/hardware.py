@@ -86,7 +86,6 @@ class HardwareDevice(Device):
         self._range = self.dp.sensor_range_rad
         self._sock: socket.socket | None = None
         self._lock = threading.Lock()  # sending
-        self._rx_lock = threading.Lock()  # taking a state (the receiver thread, the socket's only reader)
         self._running = False
         self._thread: threading.Thread | None = None
         self._reset_state()
@@ -318,8 +317,7 @@ class HardwareDevice(Device):
             self._rx_wake = now
             if data is not None:
                 try:
-                    with self._rx_lock:
-                        self._on_datagram(data, now)
+                    self._on_datagram(data, now)  # this thread is the socket's only reader
                 except Exception as error:  # never let a datagram kill the receiver
                     self._bad(f"internal: {type(error).__name__}")
             if not self._armed and not self._stopped and now - self._last_send >= KEEPALIVE_S:
