@@ -101,14 +101,16 @@ def _rmse_bound(rmse_sim: float, delay_s: float, amplitude_rad: float, frequency
 
 def _rig_try(run_once, tries: int = 3):
     """``run_once(k)`` runs try k of a rig session (its own emulator, its own session name) and
-    returns its result, or (result, ...). A try that ended link_lost because this host itself was
-    paused past the adapter's limit (its reason says so: a freeze of the whole machine, the
-    emulator's process with it, measured at 0.4 s on this shared VM) tells nothing about the code
-    under test: another try is made. Every other ending is the try's verdict."""
+    returns its result, or (result, ...). A try that ended because this host itself was paused
+    past the adapter's or the device's limit (its reason says so: link_lost, or the device's
+    watchdog venting; a freeze of the whole machine, the emulator's process with it, measured at
+    0.4 s on this shared VM) tells nothing about the code under test: another try is made. Every
+    other ending is the try's verdict."""
     for k in range(tries):
         out = run_once(k)
         result = out[0] if isinstance(out, tuple) else out
-        if not (result.loop.fault == "link_lost" and "this host was paused" in (result.loop.reason or "")):
+        if not (result.loop.fault in ("link_lost", "device_reported")
+                and "this host was paused" in (result.loop.reason or "")):
             break
     return out
 
@@ -191,8 +193,11 @@ def test_emulator_gone_mid_session_aborts_within_100_ms_with_the_log_intact(tmp_
     assert device.link_state()["stopped"]
 
     # the process that ran it is fine: a new session on a new emulator completes
-    with emulator_process() as (proc, address):
-        again = run_session(_config(how + "-again", duration_s=0.5), tmp_path, device=_adapter(address))
+    def once(k):
+        with emulator_process() as (proc, address):
+            return run_session(_config(f"{how}-again{k or ''}", duration_s=0.5), tmp_path, device=_adapter(address))
+
+    again = _rig_try(once)
     assert again.loop.ended == "completed", again.loop.reason
 
 
@@ -337,6 +342,77 @@ def test_a_pause_of_the_host_is_not_a_lost_link_but_real_silence_after_it_is():
                     device.read()
                     time.sleep(1.0 / RATE_HZ)
             assert device.fault_time - device.last_state_time <= 0.100
+        finally:
+            device.close()
+
+
+def _hold_the_interpreter(seconds: float) -> None:
+    """This thread keeps the interpreter for ``seconds``: no other thread of this process runs
+    (what a long collection or a long call into a C library does)."""
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(10.0)
+    try:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            pass
+    finally:
+        sys.setswitchinterval(switch)
+
+
+def test_after_the_reader_held_the_interpreter_its_receiver_takes_the_states_that_waited():
+    """The reading thread itself kept the receiver from running for 300 ms (beyond the adapter's
+    250 ms cap) and then reads first: the states the device sent meanwhile wait in the socket,
+    the receiver takes them, and the read is fresh. A receiver that stops for good is a lost link
+    within the cap of the read that waits for it."""
+    hold_s = 0.3
+    with emulator_process() as (proc, address):
+        device = _adapter(address)
+        device.open()
+        try:
+            deadline = time.monotonic() + 5.0
+            while device._latest is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            device.read()
+            _hold_the_interpreter(hold_s)
+            meas = device.read()  # raised LinkLost when the cap counted the reader's own hold
+            assert meas.age_s <= DP.link.state_timeout_s
+            link = device.link_state()
+            assert link["host_pauses"] >= 1 and link["host_pause_max_ms"] >= 0.8 * hold_s * 1000, link
+            assert link["bad_datagrams"] == 0 and link["fault"] is None, link
+
+            device._running = False  # the receiver ends: nobody takes the states any more
+            device._thread.join(timeout=1.0)
+            time.sleep(DP.link.state_timeout_s)
+            t0 = time.monotonic()
+            with pytest.raises(LinkLost, match="no valid state"):
+                device.read()
+            assert time.monotonic() - t0 <= 0.25 + 0.05
+        finally:
+            device.close()
+
+
+def test_a_host_pause_past_the_device_watchdog_while_commanding_ends_with_the_pause_named():
+    """Held 300 ms while commanding: the device's 100 ms watchdog vents (as it must), the session
+    cannot go on, and the reason says why: the device vented, and this host was paused before."""
+    with emulator_process() as (proc, address):
+        device = _adapter(address)
+        device.open()
+        try:
+            deadline = time.monotonic() + 5.0
+            while device._latest is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            for _ in range(20):
+                device.read()
+                device.command((0.05,) * 6)
+                time.sleep(1.0 / RATE_HZ)
+            _hold_the_interpreter(0.3)
+            with pytest.raises(DeviceFault) as caught:
+                for _ in range(40):  # the vented state arrives within a state period or two
+                    device.read()
+                    device.command((0.05,) * 6)
+                    time.sleep(1.0 / RATE_HZ)
+            assert caught.value.kind == "device_reported", caught.value.reason
+            assert "watchdog" in caught.value.reason and "this host was paused" in caught.value.reason
         finally:
             device.close()
 

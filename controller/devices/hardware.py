@@ -121,6 +121,7 @@ class HardwareDevice(Device):
         self._unwatched_s = 0.0  # time since the latest valid state that the receiver did not run
         self.host_pauses = 0  # pauses of this host longer than RX_PAUSE_S, seen by the receiver
         self.host_pause_max_s = 0.0
+        self._last_pause = (-math.inf, 0.0)  # (end, length) of the receiver's latest pause
 
     # ------------------------------------------------------------------ contract
     @property
@@ -190,6 +191,11 @@ class HardwareDevice(Device):
             why = ("its watchdog saw no valid command for "
                    f"{self.dp.link.command_timeout_s * 1000:.0f} ms" if st.status & proto.STATUS_WATCHDOG
                    else "a vent request" if st.status & proto.STATUS_VENT_REQUESTED else "no reset since power-up")
+            pause_end, pause_s = self._last_pause
+            if st.status & proto.STATUS_WATCHDOG and pause_s > 0.5 * self.dp.link.command_timeout_s \
+                    and now - pause_end < 1.0:  # the likely cause, said with it
+                why += (f"; this host was paused for {pause_s * 1000:.0f} ms just before, "
+                        "and sent no command meanwhile")
             self._raise(DeviceReportedFault(f"the device vented on its own ({why}); it stays vented until a reset"),
                         now)
         for j, (name, value) in enumerate((("hip", st.hip_rad), ("knee", st.knee_rad))):
@@ -251,17 +257,25 @@ class HardwareDevice(Device):
         reads the socket (two readers would take states out of order): waiting here lets it run,
         and states waiting in the socket's buffer then prove the device alive (this process was
         late, not the link; the lateness is the pacer's to report). A receiver that does not run
-        for UNWATCHED_MAX_S is a lost link whatever stops it.
+        while this thread waits for it for UNWATCHED_MAX_S is a lost link whatever stops it. (The
+        reader's own pause does not count towards that: after a pause of the whole process, e.g. a
+        collection holding the interpreter, this thread may run before the receiver does.)
         """
         host, port = self.address
         st, recv_t = latest
         age = now - recv_t
+        # how long this thread has run (in steps shorter than a pause) since the receiver's latest wake
+        rx_seen, waited, before = self._rx_wake, 0.0, now
         while age > self.state_timeout_s:
             unwatched = self._unwatched(now)
             silence = age - unwatched
-            # (a receiver that has not run for UNWATCHED_MAX_S now, while this thread runs, is stuck;
-            # one that ran again takes the states that waited for it before this loop looks again)
-            if silence > self.state_timeout_s or now - self._rx_wake > UNWATCHED_MAX_S:
+            if self._rx_wake != rx_seen:
+                rx_seen, waited = self._rx_wake, 0.0
+            elif now - before < RX_PAUSE_S:
+                waited += now - before
+            before = now
+            # (one that runs again takes the states that waited for it before this loop looks again)
+            if silence > self.state_timeout_s or waited > UNWATCHED_MAX_S:
                 paused = f"; this host was paused for {unwatched * 1000:.0f} ms of it" if unwatched > 0.0005 else ""
                 self._raise(LinkLost(f"no valid state from {host}:{port} for {age * 1000:.0f} ms "
                                      f"(limit {self.state_timeout_s * 1000:.0f} ms{paused})"), now)
@@ -314,6 +328,7 @@ class HardwareDevice(Device):
                 self.host_pauses += 1
                 if gap > self.host_pause_max_s:
                     self.host_pause_max_s = gap
+                self._last_pause = (now, gap)
             self._rx_wake = now
             if data is not None:
                 try:
