@@ -355,6 +355,20 @@ MIN_UPDATES_PER_S = 20.0  # the issue: the live plot keeps >= 20 updates per sec
 RATE_WINDOW_S = 5.0
 
 
+def _steal_s() -> float:
+    """CPU time the hypervisor took from this virtual machine so far (/proc/stat "steal", all
+    CPUs); 0 where it is not reported."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+STOLEN_S = 0.2  # CPU time taken by the hypervisor in one window that makes a miss the machine's, not the page's
+
+
 def _rate_run(page, dashboard) -> dict:
     """One 2-minute session watched on the Live view: redraws per 5 s window, from the page's count."""
     sid = start_from_setup(page, dashboard, duration_s=RATE_SESSION_S, frequency_hz=0.5)
@@ -365,7 +379,8 @@ def _rate_run(page, dashboard) -> dict:
     rates, message_rates, windows = [], [], []
     start = page.evaluate(read)
     prev = start
-    load = []
+    load, stolen = [], []
+    steal = _steal_s()
     deadline = time.monotonic() + RATE_SESSION_S
     while time.monotonic() < deadline - RATE_WINDOW_S / 2:
         page.wait_for_timeout(RATE_WINDOW_S * 1000)
@@ -375,17 +390,24 @@ def _rate_run(page, dashboard) -> dict:
         message_rates.append((now[2] - prev[2]) / dt_s)
         windows.append(len(series(page, "hip", 0)))
         load.append(os.getloadavg()[0])
+        stolen.append(_steal_s() - steal)
+        steal += stolen[-1]
         prev = now
         if page.evaluate("window.airgait.session.status") not in ("running", "approaching", "retreating"):
             break
     run = {"sid": sid, "total_s": (prev[0] - start[0]) / 1000, "rates": rates, "windows": windows,
            "mean": (prev[1] - start[1]) / ((prev[0] - start[0]) / 1000),
            "messages": sum(message_rates) / len(message_rates),
-           "max_gap_ms": page.evaluate("window.airgait.liveStats.maxGapMs"), "load": max(load)}
+           "max_gap_ms": page.evaluate("window.airgait.liveStats.maxGapMs"), "load": max(load),
+           "stolen_s": stolen,
+           # a window that missed while the machine was overloaded or taken by its hypervisor
+           "machine_missed": any(r < MIN_UPDATES_PER_S and (ld > 2 * (os.cpu_count() or 1) or st >= STOLEN_S)
+                                 for r, ld, st in zip(rates, load, stolen))}
     print(f"\nlive plot over {run['total_s']:.0f} s of a {RATE_SESSION_S:.0f} s session: {run['mean']:.1f} redraws/s "
           f"mean, min {min(rates):.1f} per {RATE_WINDOW_S:.0f} s window (of {len(rates)}), stream "
           f"{run['messages']:.1f} messages/s, longest gap between redraws {run['max_gap_ms']:.0f} ms, window "
-          f"{max(windows)} samples at most; load average up to {run['load']:.1f} on {os.cpu_count()} cores")
+          f"{max(windows)} samples at most; load average up to {run['load']:.1f} on {os.cpu_count()} cores, "
+          f"{max(stolen):.2f} s stolen by the host in a window at most")
     page.click("#btn-estop")
     with client(dashboard) as c:
         assert wait_status(c, sid, ("stopped", "completed"), 10.0)["status"] in ("stopped", "completed")
@@ -394,11 +416,12 @@ def _rate_run(page, dashboard) -> dict:
 
 def test_live_plot_keeps_20_updates_per_second_through_a_two_minute_session(signed_in, dashboard):
     """Every 5 s window of a 2-minute session >= 20 redraws/s. The browser shares the machine's
-    cores with everything else: when a try misses while the machine was overloaded (load average
-    above twice its cores; a shared VM's neighbours), one more try is made, and it must hold."""
+    cores with everything else: when a window misses while the machine was overloaded (load
+    average above twice its cores) or its hypervisor took it (>= 0.2 s of CPU steal in that
+    window: a shared VM's neighbours, whole-machine freezes), one more try is made, and it must hold."""
     page = signed_in
     run = _rate_run(page, dashboard)
-    if min(run["rates"]) < MIN_UPDATES_PER_S and run["load"] > 2 * (os.cpu_count() or 1):
+    if run["machine_missed"]:
         run = _rate_run(page, dashboard)
     assert run["total_s"] >= RATE_SESSION_S - 2 * RATE_WINDOW_S, f"the session ended early at {run['total_s']:.0f} s"
     assert min(run["rates"]) >= MIN_UPDATES_PER_S, run
