@@ -346,6 +346,16 @@ def test_a_pause_of_the_host_is_not_a_lost_link_but_real_silence_after_it_is():
             device.close()
 
 
+def _opened_with_states(address: str):
+    """An adapter opened on ``address`` that has taken the device's first state."""
+    device = _adapter(address)
+    device.open()
+    deadline = time.monotonic() + 5.0
+    while device._latest is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return device
+
+
 def _hold_the_interpreter(seconds: float) -> None:
     """This thread keeps the interpreter for ``seconds``: no other thread of this process runs
     (what a long collection or a long call into a C library does)."""
@@ -366,12 +376,8 @@ def test_after_the_reader_held_the_interpreter_its_receiver_takes_the_states_tha
     within the cap of the read that waits for it."""
     hold_s = 0.3
     with emulator_process() as (proc, address):
-        device = _adapter(address)
-        device.open()
+        device = _opened_with_states(address)
         try:
-            deadline = time.monotonic() + 5.0
-            while device._latest is None and time.monotonic() < deadline:
-                time.sleep(0.01)
             device.read()
             _hold_the_interpreter(hold_s)
             meas = device.read()  # raised LinkLost when the cap counted the reader's own hold
@@ -395,12 +401,8 @@ def test_a_host_pause_past_the_device_watchdog_while_commanding_ends_with_the_pa
     """Held 300 ms while commanding: the device's 100 ms watchdog vents (as it must), the session
     cannot go on, and the reason says why: the device vented, and this host was paused before."""
     with emulator_process() as (proc, address):
-        device = _adapter(address)
-        device.open()
+        device = _opened_with_states(address)
         try:
-            deadline = time.monotonic() + 5.0
-            while device._latest is None and time.monotonic() < deadline:
-                time.sleep(0.01)
             for _ in range(20):
                 device.read()
                 device.command((0.05,) * 6)

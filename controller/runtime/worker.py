@@ -137,7 +137,7 @@ def _lock_memory() -> None:
         pass
 
 
-def _steal_s() -> float | None:
+def host_steal_s() -> float | None:
     """CPU time the host took from this virtual machine (/proc/stat "steal", all CPUs), if known."""
     try:
         with open("/proc/stat") as f:
@@ -414,7 +414,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
             live.commit()
 
     conn.send(("started", session_no, {}))
-    steal0 = _steal_s()
+    steal0 = host_steal_s()
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -441,7 +441,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     timing = lateness_stats([v - floor for v in seen], period)
     timing["measured"] = ("observer time minus the period's nominal time, above the least such offset "
                           "(includes the loop's compute-time jitter: an upper bound on wake-up lateness)")
-    steal1 = _steal_s()
+    steal1 = host_steal_s()
     if steal0 is not None and steal1 is not None:
         # A stall here that the loop could not prevent: the host ran something else on our CPUs.
         timing["host_steal_s"] = steal1 - steal0

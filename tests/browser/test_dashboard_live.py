@@ -16,6 +16,7 @@ import time
 import httpx
 import pytest
 
+from controller.runtime.worker import host_steal_s
 from tests.browser.conftest import shot
 from tests.serverproc import wait_status
 
@@ -355,17 +356,6 @@ MIN_UPDATES_PER_S = 20.0  # the issue: the live plot keeps >= 20 updates per sec
 RATE_WINDOW_S = 5.0
 
 
-def _steal_s() -> float:
-    """CPU time the hypervisor took from this virtual machine so far (/proc/stat "steal", all
-    CPUs); 0 where it is not reported."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return 0.0
-
-
 STOLEN_S = 0.2  # CPU time taken by the hypervisor in one window that makes a miss the machine's, not the page's
 
 
@@ -380,7 +370,7 @@ def _rate_run(page, dashboard) -> dict:
     start = page.evaluate(read)
     prev = start
     load, stolen = [], []
-    steal = _steal_s()
+    steal = host_steal_s() or 0.0  # (not reported: 0)
     deadline = time.monotonic() + RATE_SESSION_S
     while time.monotonic() < deadline - RATE_WINDOW_S / 2:
         page.wait_for_timeout(RATE_WINDOW_S * 1000)
@@ -390,7 +380,7 @@ def _rate_run(page, dashboard) -> dict:
         message_rates.append((now[2] - prev[2]) / dt_s)
         windows.append(len(series(page, "hip", 0)))
         load.append(os.getloadavg()[0])
-        stolen.append(_steal_s() - steal)
+        stolen.append((host_steal_s() or 0.0) - steal)
         steal += stolen[-1]
         prev = now
         if page.evaluate("window.airgait.session.status") not in ("running", "approaching", "retreating"):
