@@ -536,6 +536,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
             cells.append(f"{1000 * max(r['rmse_hip_rad'], r['rmse_knee_rad']):16.1f}" if r and "rmse_hip_rad" in r
                          else f"{(r['ended'] if r else '-'):>16s}")
         print(f"  {t['title']:30s}" + "".join(cells))
+    ran = [r for r in summary["rows"] if "session" in r]
+    refused = [r for r in summary["rows"] if r["ended"] == "refused"]
+    if not ran:
+        first = refused[0] if refused else None
+        why = f" (first: {first['title']}, {first['controller']}: {first.get('reason')})" if first else ""
+        print(f"airgait validate: every session was refused with these parameters{why}; nothing was run, so no "
+              f"figures were drawn; {Path(args.out) / 'validation.md'} lists each reason", file=sys.stderr)
+        return 1
+    if refused:
+        print(f"\n{len(refused)} of {len(summary['rows'])} sessions were refused before the run (no figures for "
+              f"them); {Path(args.out) / 'validation.md'} says why")
     return 0
 
 

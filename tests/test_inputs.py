@@ -186,7 +186,7 @@ def test_every_validation_session_refused_is_a_table_not_a_traceback(capsys, tmp
 
     monkeypatch.setattr(validation, "run_session", refuse)
     code, out, err = run(capsys, "validate", "--out", tmp_path / "v", "--workers", "1", "--no-figures")
-    assert code == 0 and err == ""
+    assert code == 1 and "every session was refused" in err and len(err.strip().splitlines()) == 1, err
     assert "DIFFERS" in out and "agrees " not in out and "refused" in out
 
 

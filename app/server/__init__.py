@@ -29,13 +29,13 @@ from pydantic import BaseModel
 from controller import __version__
 
 from .manager import ApiError, SessionManager, _field_loc
-from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, AnklePathsOut, DeviceOut, HealthOut, LiveMessage,
+from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, MIN_FREQUENCY_HZ, STATUSES, AnklePathsOut, DeviceOut, HealthOut, LiveMessage,
                      OrthosisOut, PatientCreate, PatientOut, PatientPatch, PatientSettings, PreviewOut, ProgressOut,
                      RecordingOut, SessionList, SessionOut, SessionRequest, SessionSummary, StopOut, ViewerShow,
                      ViewerState)
 from .relay import register_viewer_routes
 from .security import COOKIE_NAME, LOOPBACK_NAMES, Guard, cookie_value
-from .store import ID_PATTERN, Store, StoreError, json_safe, now_iso
+from .store import ID_PATTERN, UNFINISHED, Store, StoreError, json_safe, now_iso
 
 MAX_RECORDING_BYTES = 2 * 1024 * 1024
 LIVE_RATE_HZ = 50.0
@@ -182,7 +182,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
             "rom_rad": {"hip": j.hip_rom_rad, "knee": j.knee_rom_rad},
             "end_stops_rad": {"hip": j.hip_end_stops_rad, "knee": j.knee_end_stops_rad},
             "pressure_range_mpa": (params.pneumatics.pressure_min_mpa, params.pneumatics.pressure_max_mpa),
-            "frequency_range_hz": (0.0, MAX_FREQUENCY_HZ), "max_duration_s": MAX_DURATION_S,
+            "frequency_range_hz": (MIN_FREQUENCY_HZ, MAX_FREQUENCY_HZ), "max_duration_s": MAX_DURATION_S,
             "rate_hz": params.control.rate_hz, "base_force_n": params.control.base_force_n,
             "controllers": list(CONTROLLER_NAMES), "trajectory_kinds": ["sine", "square", "recorded"],
             "devices": [device],
@@ -261,21 +261,39 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         # async and lock-free: never queued behind the thread pool or a busy route.
         return manager().emergency_stop()
 
-    def _session_file(session_id: str, name: str) -> Path:
+    def _session_file(session_id: str, name: str) -> tuple[Path | None, dict]:
+        """The file (None when the session has not written it: pending, a rig's wait for rest,
+        or a session stopped before it moved) and the session as clients see it; 404 for no such
+        session."""
         mgr = manager()
         try:
             folder = mgr.store.session_dir(session_id)
         except StoreError as error:
             raise ApiError(404, str(error), None, "not_found") from None
-        if mgr.store.get_session(session_id) is None or not (folder / name).is_file():
-            raise ApiError(404, f"no session '{session_id}' with a {name}", None, "not_found")
-        return folder / name
+        row = mgr.store.get_session(session_id)
+        if row is None:
+            raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+        if (folder / name).is_file():
+            return folder / name, row
+        return None, dict(row, status=mgr.session_out(session_id, row, detail=False)["status"])
+
+    def _header_only(session_id: str, status: str) -> Response:
+        """A log with no rows yet (or none ever: stopped before it moved): its header alone."""
+        from controller.runtime.logs import log_header
+
+        return Response(log_header(phase=True), media_type="text/csv",
+                        headers={"Content-Disposition": f'attachment; filename="{session_id}-log.csv"',
+                                 "X-Log-State": "pending" if status in UNFINISHED else "empty"})
 
     @app.get("/api/sessions/{session_id}/log.csv", tags=["sessions"],
              responses={**GUARDED, **NOT_FOUND, 200: {"content": {"text/csv": {"schema": {"type": "string"}}},
-                                                      "description": "the log so far: whole lines"}})
+                                                      "description": "the log so far: whole lines (before the "
+                                                                     "session's first row, its header alone)"}})
     def get_log(session_id: SessionId):
-        path = _session_file(session_id, "log.csv")
+        path, row = _session_file(session_id, "log.csv")
+        disposition = {"Content-Disposition": f'attachment; filename="{session_id}-log.csv"'}
+        if path is None:  # created, not (yet) moving: the header the log will have, and no rows
+            return _header_only(session_id, row["status"])
         handle = open(path, "rb")
         size = os.fstat(handle.fileno()).st_size
         # Whole lines only: cut after the last newline within the size at request time.
@@ -284,6 +302,9 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
         tail = handle.read(size - tail_start)
         cut = tail.rfind(b"\n")
         length = tail_start + cut + 1 if cut >= 0 else 0
+        if length == 0:  # the loop has opened it and not yet written its header line
+            handle.close()
+            return _header_only(session_id, manager().session_out(session_id, row, detail=False)["status"])
         handle.seek(0)
 
         def chunks():
@@ -299,14 +320,22 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
                 handle.close()
 
         return StreamingResponse(chunks(), media_type="text/csv",
-                                 headers={"Content-Length": str(length),
-                                          "Content-Disposition": f'attachment; filename="{session_id}-log.csv"'})
+                                 headers={"Content-Length": str(length), **disposition})
 
     @app.get("/api/sessions/{session_id}/meta.json", tags=["sessions"],
              responses={**GUARDED, **NOT_FOUND, 200: {"content": {"application/json": {"schema": {"type": "object"}}},
                                                       "description": "meta.json (docs/formats.md)"}})
     async def get_meta(session_id: SessionId):
-        path = _session_file(session_id, "meta.json")
+        path, row = _session_file(session_id, "meta.json")
+        if path is None and row["status"] not in UNFINISHED:
+            raise ApiError(404, f"session '{session_id}' ended ({row['status']}) without a meta.json", None,
+                           "not_found")
+        if path is None:  # the loop writes meta.json when the session starts moving
+            return JSONResponse(json_safe({"format": "airgait-session-meta/pending", "session_id": session_id,
+                                           "ended": row["status"], "start_time": None,
+                                           "created": row.get("created"), "patient_id": row.get("patient_id"),
+                                           "detail": "the session has not started moving yet; meta.json is "
+                                                     "written when it does"}))
 
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
@@ -459,7 +488,7 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
                 running = cur is not None and rec is not None and rec["session_id"] == cur["id"]
                 if running and rec["seq"] != last_seq:
                     last_seq = rec["seq"]
-                    await ws.send_text(_encoded(rec, cur["status"]))
+                    await ws.send_text(_encoded(rec, mgr.shown_status(cur, rec)))
                 elif not running and loop.time() - last_idle >= 1.0 / IDLE_RATE_HZ:
                     last_idle = loop.time()
                     await ws.send_json(_live_message(rec, "idle", cur["status"] if cur else "idle"))

@@ -135,7 +135,7 @@ class DiagnosisOut(BaseModel):
 
 
 class AdoptModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     session_id: str = Field(pattern=ID_PATTERN, max_length=96,
                             description="a diagnosed session of this patient whose extended model to adopt")

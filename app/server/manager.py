@@ -24,6 +24,15 @@ class ApiError(Exception):
         self.status, self.message, self.field, self.kind = status, message, field, kind
 
 
+def _trajectory_field(message: str, kind: str) -> str:
+    """The request field a trajectory's refusal names (its message starts with the parameter)."""
+    name = message.split(" ", 1)[0]
+    if name in ("frequency_hz", "transition_s", "period_s", "hip_mean_rad", "hip_amplitude_rad", "knee_mean_rad",
+                "knee_amplitude_rad"):
+        return f"trajectory.{name}"
+    return "trajectory.recording_id" if kind == "recorded" else "trajectory"
+
+
 def _field_loc(field: str | None) -> list:
     return ["body", *field.split(".")] if field else ["body"]
 
@@ -230,8 +239,8 @@ class SessionManager:
                                name=session_id, device=self.device)
         try:
             trajectory = spec.build()
-        except (TrajectoryError, ValueError) as error:
-            field = "trajectory.recording_id" if t.kind == "recorded" else "trajectory"
+        except (TrajectoryError, ValueError, ArithmeticError) as error:
+            field = _trajectory_field(str(error), t.kind)
             raise ApiError(422, f"{field}: {error}", field) from None
         model = OrthosisModel.from_params(params)
         rate = params.control.rate_hz
@@ -240,6 +249,11 @@ class SessionManager:
             report = check_trajectory(trajectory, model, req.duration_s, rate, ctrl)
         except (TrajectoryError, ValueError) as error:
             raise ApiError(422, f"trajectory: {error}", "trajectory") from None
+        except ArithmeticError as error:
+            # The request's numbers passed every bound and still overflowed a computation: refused
+            # (a 422 naming the request's trajectory), never a 500. Tests fuzz for such numbers.
+            raise ApiError(422, f"trajectory: these numbers cannot be checked ({type(error).__name__}: {error})",
+                           "trajectory") from None
         return config, params, trajectory, model, report, patient
 
     @staticmethod
@@ -347,6 +361,14 @@ class SessionManager:
         record["session_id"] = self._ids.get(int(record["session_no"]))
         return record
 
+    @staticmethod
+    def shown_status(cur: dict, rec: dict | None) -> str:
+        """The running session's status for clients: ``pending`` while the loop process has it but
+        commands nothing yet (a rig's wait for the leg to rest), else the session's own."""
+        if rec is not None and rec.get("session_id") == cur["id"] and rec.get("status") == "pending":
+            return "pending"
+        return cur["status"]
+
     PROBE_REUSE_S = 1.0  # a status query's answer serves this long (many clients poll)
     PROBE_TIMEOUT_S = 0.1
 
@@ -402,8 +424,8 @@ class SessionManager:
         cur = self.current
         live = None
         if cur is not None and cur["id"] == session_id:
-            out["status"] = cur["status"]
             rec = self.live()
+            out["status"] = self.shown_status(cur, rec)
             if rec is not None and rec["session_id"] == session_id:
                 live = {k: rec[k] for k in ("time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad",
                                             "lateness_s", "periods", "phase", "link")}

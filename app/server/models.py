@@ -7,17 +7,19 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER_SINE_RAD
+from controller.model.facts import (CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, MAX_CYCLE_PERIOD_S, MAX_FREQUENCY_HZ,
+                                    MIN_CYCLE_PERIOD_S, MIN_FREQUENCY_HZ, MIN_TRANSITION_S, PAPER_SINE_RAD)
 
 from .store import ID_PATTERN
 
-MAX_FREQUENCY_HZ = 10.0  # a sanity bound; the feasibility check refuses what the muscles cannot follow (~3-4 Hz)
 MAX_DURATION_S = 4 * 3600.0  # a long therapy session
-MAX_PERIOD_S = 20.0
 STATUSES = ("pending", "approaching", "running", "retreating", "completed", "stopped", "aborted", "interrupted")
 Status = Literal[STATUSES]
 
-_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+# Request bodies are as strict as the parameter files: unknown fields refused, no NaN or infinity,
+# and no silent coercion (strict mode: a JSON boolean is not a number, a string is not a number,
+# a number is not a string; an integer is still a valid float).
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 # A [low, high] pair (a list in the schema: OpenAPI 3.1 has no tuple form FastAPI writes correctly).
 Pair = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]
 
@@ -26,17 +28,18 @@ class TrajectoryRequest(BaseModel):
     model_config = _STRICT
 
     kind: Literal["sine", "square", "recorded"] = "sine"
-    frequency_hz: float | None = Field(default=None, gt=0.0, le=MAX_FREQUENCY_HZ,
+    frequency_hz: float | None = Field(default=None, ge=MIN_FREQUENCY_HZ, le=MAX_FREQUENCY_HZ,
                                        description=f"sine and square; default {DEFAULT_FREQUENCY_HZ} Hz")
     hip_mean_rad: float = Field(default=PAPER_SINE_RAD["hip_mean_rad"], ge=0.0, le=math.pi)
     hip_amplitude_rad: float = Field(default=PAPER_SINE_RAD["hip_amplitude_rad"], ge=0.0, le=math.pi)
     knee_mean_rad: float = Field(default=PAPER_SINE_RAD["knee_mean_rad"], ge=-math.pi, le=math.pi)
     knee_amplitude_rad: float = Field(default=PAPER_SINE_RAD["knee_amplitude_rad"], ge=0.0, le=math.pi)
-    transition_s: float = Field(default=0.5, gt=0.0, le=10.0, description="square: transition time")
+    transition_s: float = Field(default=0.5, ge=MIN_TRANSITION_S, le=10.0, description="square: transition time")
     recording_id: str | None = Field(default=None, pattern=ID_PATTERN,
                                      description="recorded: an uploaded recording (GET /api/recordings); "
                                                  "none = the shipped walk")
-    period_s: float | None = Field(default=None, gt=0.0, le=MAX_PERIOD_S, description="recorded: cycle period")
+    period_s: float | None = Field(default=None, ge=MIN_CYCLE_PERIOD_S, le=MAX_CYCLE_PERIOD_S,
+                                   description="recorded: cycle period")
 
     @model_validator(mode="after")
     def _kind_fields(self) -> "TrajectoryRequest":
@@ -158,7 +161,7 @@ class PatientSettings(BaseModel):
     # The patient's usual session (the dashboard's set-up form starts from them; a request that
     # names its own values wins). Bounded as in TrajectoryRequest and SessionRequest.
     trajectory_kind: Literal["sine", "square", "recorded"] | None = None
-    frequency_hz: float | None = Field(default=None, gt=0.0, le=MAX_FREQUENCY_HZ)
+    frequency_hz: float | None = Field(default=None, ge=MIN_FREQUENCY_HZ, le=MAX_FREQUENCY_HZ)
     duration_s: float | None = Field(default=None, gt=0.0, le=MAX_DURATION_S)
     hip_mean_rad: float | None = Field(default=None, ge=0.0, le=math.pi)
     hip_amplitude_rad: float | None = Field(default=None, ge=0.0, le=math.pi)

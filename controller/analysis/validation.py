@@ -339,6 +339,13 @@ def markdown_report(summary: dict) -> str:
               "Ankle path deviation: RMS distance from the ankle to the nearest point of the input's ankle path "
               "(the path's shape, whatever the timing). "
               "Saturated: share of control periods in which some muscle could not deliver the wanted force.", ""]
+    refused = [r for r in rows if r["ended"] == "refused"]
+    if refused:
+        lines += ["## Refused before the run", "",
+                  f"{len(refused)} of {len(rows)} sessions were refused by the checks every session passes first "
+                  "(nothing to measure or draw for them):", ""]
+        lines += [f"- {r['title']}, {r['controller']}: {r.get('reason', 'no reason given')}" for r in refused]
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -347,8 +354,11 @@ def make_figures(summary: dict, folder: Path, params: OrthosisParams, pool=None)
 
     ``pool``: an executor to draw each controller's figures in (they are independent)."""
     rows = summary["rows"]
-    jobs = [(controller, [r for r in rows if r["controller"] == controller], folder, params.links)
-            for controller in summary["controllers"]]
+    # A controller whose every session was refused has nothing to draw (its rows say why).
+    jobs = [(controller, mine, folder, params.links) for controller in summary["controllers"]
+            if (mine := [r for r in rows if r["controller"] == controller and "session" in r])]
+    if not jobs:
+        return
     if pool is not None:
         pending = [pool.submit(_controller_figures, *job) for job in jobs]
         _overview_figure(summary, folder)
@@ -426,12 +436,17 @@ def _overview_figure(summary: dict, folder: Path) -> None:
     controllers = summary["controllers"]
     fig, ax = plt.subplots(figsize=(11, 4.5))
     width = 0.8 / len(controllers)
+    drawn = 0
     for j, c in enumerate(controllers):
         vals = []
         for t in tests:
             r = _row(rows, t["key"], c)
             vals.append(1000 * max(r["rmse_hip_rad"], r["rmse_knee_rad"]) if r and "rmse_hip_rad" in r else np.nan)
         ax.bar(np.arange(len(tests)) + j * width, vals, width, label=c)
+        drawn += int((np.asarray(vals) > 0).sum())  # log scale: positive bars only
+    if not drawn:  # no session ran: no bar to draw (make_figures returns before; kept safe alone)
+        plt.close(fig)
+        return
     ax.set_xticks(np.arange(len(tests)) + 0.4 - width / 2, [t["title"] for t in tests], rotation=15)
     ax.set_ylabel("worst joint RMSE [mrad]")
     ax.set_yscale("log")

@@ -35,7 +35,8 @@ import numpy as np
 
 from controller.data import DEFAULT_WALK_FILE, packaged_text
 from controller.control.trajectories import (DerivativeBounds, RefArrays, RefSample, Trajectory, TrajectoryError,
-                                             _check_positive)
+                                             _check_range)
+from controller.model.facts import MAX_CYCLE_PERIOD_S, MAX_SIGNAL_FREQUENCY_HZ
 
 # Column names of FORMATS.md "Recorded trajectory" (matched case-insensitively, spaces stripped).
 TIME_COLUMN = "time_s"
@@ -545,7 +546,8 @@ class RecordedTrajectory(Trajectory):
 
     def __init__(self, cycle: CycleFit, period_s: float | None = None) -> None:
         self.cycle = cycle
-        self._period_s = cycle.period_s if period_s is None else _check_positive("period_s", period_s)
+        self._period_s = cycle.period_s if period_s is None else _check_range(
+            "period_s", period_s, 1.0 / MAX_SIGNAL_FREQUENCY_HZ, MAX_CYCLE_PERIOD_S, "s")
         self._w = _TWO_PI / self._period_s  # fundamental angular frequency [rad/s]
         h = cycle.harmonics
         # Plain-float tables for sample(): (k, k^2, hip cos, hip sin, knee cos, knee sin).

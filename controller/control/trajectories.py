@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller.model.facts import PAPER_SINE_RAD
+from controller.model.facts import MAX_SIGNAL_FREQUENCY_HZ, MIN_FREQUENCY_HZ, MIN_TRANSITION_S, PAPER_SINE_RAD
 
 
 class TrajectoryError(ValueError):
@@ -95,6 +95,14 @@ def _check_positive(name: str, value: float) -> float:
     return float(value)
 
 
+def _check_range(name: str, value: float, low: float, high: float, unit: str) -> float:
+    """A positive finite number within [low, high] (the physical domain of a cycle's numbers)."""
+    value = _check_positive(name, value)
+    if not low <= value <= high:
+        raise TrajectoryError(f"{name} must be between {low:g} and {high:g} {unit}, got {value:g}")
+    return value
+
+
 def _check_finite(name: str, value: float) -> float:
     if not (isinstance(value, (int, float)) and math.isfinite(value)):
         raise TrajectoryError(f"{name} must be a finite number, got {value!r}")
@@ -109,7 +117,7 @@ class _PeriodicAboutMean(Trajectory):
 
     def __init__(self, frequency_hz: float, hip_mean_rad: float, hip_amplitude_rad: float,
                  knee_mean_rad: float, knee_amplitude_rad: float) -> None:
-        self.frequency_hz = _check_positive("frequency_hz", frequency_hz)
+        self.frequency_hz = _check_range("frequency_hz", frequency_hz, MIN_FREQUENCY_HZ, MAX_SIGNAL_FREQUENCY_HZ, "Hz")
         self.hip_mean_rad = _check_finite("hip_mean_rad", hip_mean_rad)
         self.knee_mean_rad = _check_finite("knee_mean_rad", knee_mean_rad)
         self.hip_amplitude_rad = _check_finite("hip_amplitude_rad", hip_amplitude_rad)
@@ -227,6 +235,8 @@ class SquareTrajectory(_PeriodicAboutMean):
     ) -> None:
         super().__init__(frequency_hz, hip_mean_rad, hip_amplitude_rad, knee_mean_rad, knee_amplitude_rad)
         self.transition_s = _check_positive("transition_s", transition_s)
+        if self.transition_s < MIN_TRANSITION_S:
+            raise TrajectoryError(f"transition_s must be at least {MIN_TRANSITION_S:g} s, got {self.transition_s:g}")
         if self.transition_s > 0.5 / self.frequency_hz:
             raise TrajectoryError(
                 f"transition_s = {self.transition_s} s does not fit in half a period "

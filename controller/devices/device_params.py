@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
 from controller.data import packaged_text
 from controller.model.facts import flatten_validation_error
@@ -21,8 +21,10 @@ from controller.model.facts import flatten_validation_error
 DEFAULT_DEVICE_PARAMS_FILE = "device.toml"
 DEFAULT_PORT = 47100
 
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Strict types, as in the orthosis parameter file: ``true`` is not a number and ``1`` is not a
+# boolean (an integer is still a number: ``offset_v = 2`` is 2.0).
+Positive = Annotated[float, Strict(), Field(gt=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Strict(), Field(allow_inf_nan=False)]
 
 
 class DeviceParamsError(ValueError):
@@ -50,12 +52,12 @@ def parse_address(text: str, default_port: int = DEFAULT_PORT) -> tuple[str, int
 
 
 class Link(_Strict):
-    address: str = f"127.0.0.1:{DEFAULT_PORT}"
-    command_timeout_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
-    state_timeout_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
-    state_period_s: Annotated[float, Field(ge=0.0002, le=0.02)] = 0.002
-    max_bad_datagrams: Annotated[int, Field(ge=1, le=1000)] = 10
-    open_timeout_s: Annotated[float, Field(gt=0.0, le=30.0)] = 2.0
+    address: Annotated[str, Strict()] = f"127.0.0.1:{DEFAULT_PORT}"
+    command_timeout_s: Annotated[float, Strict(), Field(gt=0.0, le=1.0)] = 0.1
+    state_timeout_s: Annotated[float, Strict(), Field(gt=0.0, le=1.0)] = 0.05
+    state_period_s: Annotated[float, Strict(), Field(ge=0.0002, le=0.02)] = 0.002
+    max_bad_datagrams: Annotated[int, Strict(), Field(ge=1, le=1000)] = 10
+    open_timeout_s: Annotated[float, Strict(), Field(gt=0.0, le=30.0)] = 2.0
 
     @model_validator(mode="after")
     def _check(self) -> "Link":
@@ -79,9 +81,9 @@ class Regulators(_Strict):
     volts_per_mpa: Positive = 10.0 / 0.9
     offset_v: Finite = 0.0
     output_range_v: tuple[Finite, Finite] = (0.0, 10.0)
-    dac_bits: Annotated[int, Field(ge=8, le=24)] = 16
-    pressure_limit_mpa: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
-    measures_pressure: bool = True
+    dac_bits: Annotated[int, Strict(), Field(ge=8, le=24)] = 16
+    pressure_limit_mpa: Annotated[float, Strict(), Field(gt=0.0, le=1.0)] = 0.5
+    measures_pressure: Annotated[bool, Strict()] = True
 
     @model_validator(mode="after")
     def _check(self) -> "Regulators":
@@ -104,7 +106,7 @@ class Regulators(_Strict):
 
 
 class Potentiometer(_Strict):
-    volts_per_rad: Annotated[float, Field(allow_inf_nan=False)]
+    volts_per_rad: Annotated[float, Strict(), Field(allow_inf_nan=False)]
     offset_v: Finite
     calibrated_range_rad: tuple[Finite, Finite]
 
@@ -124,7 +126,7 @@ class Potentiometer(_Strict):
 
 class Potentiometers(_Strict):
     adc_range_v: tuple[Finite, Finite] = (0.0, 10.0)
-    adc_bits: Annotated[int, Field(ge=8, le=24)] = 16
+    adc_bits: Annotated[int, Strict(), Field(ge=8, le=24)] = 16
     hip: Potentiometer
     knee: Potentiometer
 
@@ -152,16 +154,16 @@ class Potentiometers(_Strict):
 
 
 class SensorSupervision(_Strict):
-    stuck_sensor_s: Annotated[float | None, Field(gt=0.0, le=60.0)] = 0.3
-    stuck_command_mpa: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    stuck_sensor_s: Annotated[float | None, Strict(), Field(gt=0.0, le=60.0)] = 0.3
+    stuck_command_mpa: Annotated[float, Strict(), Field(gt=0.0, le=1.0)] = 0.05
     # before a session (vented): the leg rests when each joint stays within rest_spread_rad over
     # the last rest_window_s (about half the hanging leg's swing period; above the sensors' noise)
-    rest_window_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.75
-    rest_spread_rad: Annotated[float, Field(gt=0.0, le=0.5)] = 0.02
+    rest_window_s: Annotated[float, Strict(), Field(gt=0.0, le=10.0)] = 0.75
+    rest_spread_rad: Annotated[float, Strict(), Field(gt=0.0, le=0.5)] = 0.02
 
 
 class DeviceParams(_Strict):
-    schema_version: int = 1
+    schema_version: Annotated[int, Strict()] = 1
     link: Link = Link()
     regulators: Regulators = Regulators()
     potentiometers: Potentiometers

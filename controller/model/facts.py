@@ -27,6 +27,22 @@ HANGING_POSTURE_RAD: tuple[float, float] = (HANGING_HIP_RAD, 0.0)  # (hip_rad, k
 PAPER_SINE_RAD = {"hip_mean_rad": 1.57, "hip_amplitude_rad": 0.4, "knee_mean_rad": 0.4, "knee_amplitude_rad": 0.4}
 DEFAULT_FREQUENCY_HZ = 0.1  # the paper's slow sine: the session default
 
+# The cycle a session may ask for: a sine's or square's frequency, a recorded walk's replay
+# period. From a 100 s sweep (slower than any gait training or range-of-motion assessment) to a
+# 10 Hz sanity bound (the feasibility check refuses what the muscles cannot follow, ~3-4 Hz).
+# Outside it the numbers stop meaning anything: a subnormal frequency has an infinite period.
+MIN_FREQUENCY_HZ = 0.01
+MAX_FREQUENCY_HZ = 10.0
+MIN_CYCLE_PERIOD_S = 1.0 / MAX_FREQUENCY_HZ
+MAX_CYCLE_PERIOD_S = 1.0 / MIN_FREQUENCY_HZ
+# What a trajectory itself accepts (the command line's research use: a 100 Hz sine is refused by
+# the feasibility check, which says why): up to 1 kHz, the fastest control rate supported; beyond
+# it a reference's samples mean nothing, and at ~1e300 Hz its numbers overflow.
+MAX_SIGNAL_FREQUENCY_HZ = 1000.0
+# A square's shaped transition: below 1 ms its acceleration (~5.8 x step / transition^2) is beyond
+# any muscle (the feasibility check refuses it), and below ~1e-103 s its cube underflows to zero.
+MIN_TRANSITION_S = 1e-3
+
 # The controllers of controller/control/controllers.py, by the names requests and logs use.
 CONTROLLER_NAMES: tuple[str, ...] = ("paper", "allocation", "feedback")
 

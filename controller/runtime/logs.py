@@ -55,6 +55,11 @@ class LogError(ValueError):
     """A session log that cannot be read; the message names the file and the problem."""
 
 
+def log_header(phase: bool = False) -> str:
+    """The header line (with its newline) a :class:`LogWriter` writes first."""
+    return ",".join(LOG_COLUMNS + ((PHASE_COLUMN,) if phase else ())) + "\n"
+
+
 class LogWriter:
     """Append rows of ``LOG_COLUMNS`` (then the phase, with ``phase=True``) to a CSV file,
     inline or from a writer thread."""
@@ -69,7 +74,7 @@ class LogWriter:
         self.phase = bool(phase)
         self.columns = LOG_COLUMNS + ((PHASE_COLUMN,) if phase else ())
         self._format = PHASE_ROW_FORMAT if phase else ROW_FORMAT
-        self._file.write(",".join(self.columns) + "\n")
+        self._file.write(log_header(phase))
         self._file.flush()
         self.rows_written = 0
         self._threaded = threaded

@@ -350,7 +350,7 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     hardware = (job.get("config") or {}).get("device") == "hardware"
     _write_link(live._values, {"connected": False} if hardware else None)
     live.write(session_no=session_no, status_code=STATUS_CODES.index("pending"), periods=0, time_s=0.0,
-               vented_monotonic_s=0.0, stop_seen_monotonic_s=0.0, lateness_s=0.0, phase_code=1)
+               vented_monotonic_s=0.0, stop_seen_monotonic_s=0.0, lateness_s=0.0, phase_code=-1)  # no phase yet
     stop = _StopWatch(flags, parent_pid, live)
     try:
         config = SessionConfig.model_validate(job["config"])
@@ -573,7 +573,7 @@ def read_live(live: LiveState) -> dict[str, Any] | None:
     code = int(record["status_code"])
     record["status"] = STATUS_CODES[code] if 0 <= code < len(STATUS_CODES) else "idle"
     phase = int(record["phase_code"])
-    record["phase"] = PHASES[phase] if 0 <= phase < len(PHASES) else "run"
+    record["phase"] = PHASES[phase] if 0 <= phase < len(PHASES) else None  # None: pending (nothing commanded)
     record["link"] = link_out(record)
     return record
 

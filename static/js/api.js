@@ -19,10 +19,11 @@ function fieldsOf(detail) {
   return fields;
 }
 
-export async function request(method, path, body, { timeoutMs = 10000, raw = false } = {}) {
+// ``keepalive``: the request outlives the page (a stop sent as the tab closes still arrives).
+export async function request(method, path, body, { timeoutMs = 10000, raw = false, keepalive = false } = {}) {
   const ctrl = new AbortController();
   const timer = setTimeout(() => ctrl.abort(), timeoutMs);
-  const init = { method, credentials: "same-origin", signal: ctrl.signal, headers: {} };
+  const init = { method, credentials: "same-origin", signal: ctrl.signal, headers: {}, keepalive };
   if (body !== undefined) {
     if (typeof body === "string") {
       init.headers["Content-Type"] = "text/csv";

@@ -2,7 +2,7 @@
 // Each view module exports `async mount(el, ctx, params)`, which may return an unmount function.
 import { api } from "./api.js";
 import { connect, dropForTest, stream } from "./stream.js";
-import { emergencyStop, install as installStopBar, rememberDuration, session, softStop } from "./stopbar.js";
+import { emergencyStop, estopLog, install as installStopBar, rememberDuration, session, softStop } from "./stopbar.js";
 
 const ROUTES = [
   [/^#\/patients$/, "./views/patients.js"],
@@ -32,6 +32,7 @@ export const ctx = {
   stream,                            // the live websocket (stream.js)
   session,                           // the session the stop bar tracks (stopbar.js)
   softStop, emergencyStop, rememberDuration, dropForTest,
+  estopLog,                          // the latest emergency-stop presses (stopbar.js; the browser tests read it)
   plots: {},                         // the uPlot instances of the mounted view, by name (tests read them)
 };
 window.airgait = ctx; // for the browser tests and the curious engineer

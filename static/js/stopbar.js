@@ -187,10 +187,19 @@ export async function softStop() {
   }
 }
 
-export async function emergencyStop() {
+// The emergency stop. Its request leaves first, before anything else the press causes on the page
+// (the request is started synchronously inside the input event's handler; the words come after),
+// so the time from the press to the vent is the network's and the server's, not the page's.
+export const estopLog = [];   // the latest presses: {how, eventMs, sentMs} (performance.now() clock)
+
+export async function emergencyStop(how = "call", eventMs = null) {
+  const sentMs = performance.now();
+  const sending = withRetries(() => api.post("/api/stop", undefined, { timeoutMs: 1000 }), 5);
+  estopLog.push({ how, eventMs, sentMs });
+  if (estopLog.length > 20) estopLog.shift();
   say("Emergency stop…");
   try {
-    const out = await withRetries(() => api.post("/api/stop", undefined, { timeoutMs: 1000 }), 5);
+    const out = await sending;
     say(out.stopped ? "Emergency stop sent: every muscle vents at once" : "Emergency stop: no session was running");
     return out;
   } catch (error) {
@@ -199,15 +208,35 @@ export async function emergencyStop() {
   }
 }
 
+// The button acts on the press (pointerdown: mouse, touch or pen), as a hardware stop button
+// does, not on the release a click waits for. A click without a press before it (Enter or Space
+// on the focused button, assistive technology) stops too; the click that ends a press does not
+// send the stop twice.
+let pressedAt = -Infinity;
+function onEstopPointer(event) {
+  if (!event.isPrimary || event.button !== 0) return;
+  pressedAt = performance.now();
+  emergencyStop(event.pointerType || "pointer", event.timeStamp);
+}
+function onEstopClick(event) {
+  if (performance.now() - pressedAt < 2000) return; // the end of a press already handled
+  emergencyStop("click", event.timeStamp);
+}
+
 export function install(appCtx) {
   ctx = appCtx;
   document.getElementById("btn-stop").addEventListener("click", softStop);
-  document.getElementById("btn-estop").addEventListener("click", emergencyStop);
-  document.addEventListener("keydown", (event) => {
+  const estop = document.getElementById("btn-estop");
+  estop.addEventListener("pointerdown", onEstopPointer);
+  estop.addEventListener("click", onEstopClick);
+  // Capture on the window: no view's own key handler runs first or can swallow the shortcut.
+  window.addEventListener("keydown", (event) => {
     if (!event.altKey || event.ctrlKey || event.metaKey) return;
-    if (event.code === "KeyE") { event.preventDefault(); emergencyStop(); }
-    else if (event.code === "KeyS") { event.preventDefault(); softStop(); }
-  });
+    if (event.code === "KeyE") {
+      event.preventDefault();
+      if (!event.repeat) emergencyStop("Alt+E", event.timeStamp);
+    } else if (event.code === "KeyS") { event.preventDefault(); if (!event.repeat) softStop(); }
+  }, { capture: true });
   stream.on(onMessage);
   setInterval(() => {
     if (!stream.connected) poll();

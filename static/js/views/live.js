@@ -1,7 +1,9 @@
 // Live: the running session from the websocket /api/live. Hip and knee in the therapist's units
 // (reference red dashed, measured blue, as in the paper's figures), the six pressures (MPa), the
 // phase and the time, plain-language badges (tracking, loop, link, stream), the 3D view.
-// Redraws are throttled to the display (requestAnimationFrame) over a bounded window.
+// Drawing is bounded so that the page's main thread stays free for input (the emergency stop
+// above all): at most DRAW_HZ redraws a second, each plot drawn only while it is on screen and
+// the page visible, with no more points than the plot has pixel columns (min/max per column).
 import { el, toDisplay, units, unitText } from "../forms.js";
 import { MEAS, MUSCLE_COLOURS, MUSCLE_DASH, REF, timePlot } from "../plots.js";
 import { remainingS } from "../stopbar.js";
@@ -11,6 +13,35 @@ import { viewerFrame } from "../viewer.js";
 const WINDOW_S = 10;          // seconds shown (500 samples per series at the stream's 50 Hz)
 const RMS_WINDOW_S = 5;       // tracking error: running RMS over the last 5 s
 const ACTIVE = new Set(["pending", "approaching", "running", "retreating"]);
+// 30 redraws a second look continuous for a 10 s window, and cost a third less than drawing at
+// the stream's 50 Hz (one redraw of the three plots is ~9 ms of the main thread in headless
+// chromium with software raster: docs/dashboard.md).
+const DRAW_HZ = 30;
+
+// Per pixel column the first, least, greatest and last sample (M4): the drawn line is the same as
+// with every sample, with at most 4 points a column. Series arrays share the time axis.
+export function decimate(t, ys, columns) {
+  const n = t.length;
+  if (n <= 4 * columns || n < 2) return [t, ...ys];
+  const t0 = t[0], span = t[n - 1] - t0 || 1;
+  const keep = new Uint8Array(n);
+  let start = 0;
+  while (start < n) {
+    const col = Math.min(columns - 1, Math.floor(((t[start] - t0) / span) * columns));
+    let end = start;
+    while (end + 1 < n && Math.min(columns - 1, Math.floor(((t[end + 1] - t0) / span) * columns)) === col) end++;
+    keep[start] = 1; keep[end] = 1;
+    for (const y of ys) {
+      let lo = start, hi = start;
+      for (let i = start + 1; i <= end; i++) { if (y[i] < y[lo]) lo = i; if (y[i] > y[hi]) hi = i; }
+      keep[lo] = 1; keep[hi] = 1;
+    }
+    start = end + 1;
+  }
+  const idx = [];
+  for (let i = 0; i < n; i++) if (keep[i]) idx.push(i);
+  return [idx.map((i) => t[i]), ...ys.map((y) => idx.map((i) => y[i]))];
+}
 
 // Plain-language thresholds. Tracking: the paper's sine tracks within a few degrees RMS; loop:
 // lateness against the control period; link: round trip against the period too.
@@ -91,7 +122,10 @@ export async function mount(root, ctx) {
   let lastSeq = -1;
   let dirty = false;
   let lastLink = undefined;
-  const stats = { messages: 0, redraws: 0, startedAt: performance.now(), lastRedrawAt: 0, maxGapMs: 0 };
+  // redraws: frames that drew; plotDraws: plots drawn (a plot off screen is skipped); points: the
+  // samples of the latest plot drawn (after decimation); hiddenFrames: frames skipped as hidden.
+  const stats = { messages: 0, redraws: 0, plotDraws: 0, startedAt: performance.now(), lastRedrawAt: 0, maxGapMs: 0,
+    hiddenFrames: 0, points: 0 };
   ctx.liveStats = stats;
 
   const u = unitText();
@@ -178,18 +212,57 @@ export async function mount(root, ctx) {
     return parts.join(" · ");
   }
 
+  // Which plots are on screen (scrolled away, they are not drawn; drawn again when they return).
+  const boxes = { hip: hipBox, knee: kneeBox, pressure: pBox };
+  const onScreen = { hip: true, knee: true, pressure: true };
+  const stale = { hip: false, knee: false, pressure: false };
+  const seen = typeof IntersectionObserver === "function" ? new IntersectionObserver((entries) => {
+    for (const e of entries) {
+      const name = e.target.dataset.plot;
+      onScreen[name] = e.isIntersecting;
+      if (e.isIntersecting && stale[name]) dirty = true;
+    }
+  }) : null;
+  for (const [name, box] of Object.entries(boxes)) { box.dataset.plot = name; if (seen) seen.observe(box); }
+
+  function columns(plot) { return Math.max(16, Math.round(plot.bbox ? plot.bbox.width : plot.width)); } // device pixels
+
+  function draw() {
+    const sets = { hip: [buf.hipRef, buf.hip], knee: [buf.kneeRef, buf.knee], pressure: buf.p };
+    let drew = false;
+    for (const name of ["hip", "knee", "pressure"]) {
+      if (!onScreen[name]) { stale[name] = true; continue; }
+      const data = decimate(buf.t, sets[name], columns(plots[name]));
+      plots[name].setData(data);
+      stale[name] = false;
+      stats.plotDraws += 1;
+      stats.points = data[0].length;
+      drew = true;
+    }
+    return drew;
+  }
+
   let raf = 0;
   let lastBadgeAt = 0;
+  // Draw credit: DRAW_HZ per second of frames, so the redraws average min(DRAW_HZ, the display's
+  // frame rate) whatever that rate is (60 Hz, or ~35 Hz when the compositor is busy). A frame draws
+  // when it holds at least half a draw's credit (frame intervals jitter around 1/60 s: a whole
+  // draw's credit would often need a third frame); at most one draw is banked, and one owed.
+  let credit = 1, lastFrameAt = 0;
   function frameTick(now) {
+    raf = 0;
+    if (document.visibilityState === "hidden") { stats.hiddenFrames += 1; return; } // resumed by visibilitychange
     raf = requestAnimationFrame(frameTick);
-    if (dirty) {
+    if (lastFrameAt) credit = Math.min(1, credit + ((now - lastFrameAt) * DRAW_HZ) / 1000);
+    lastFrameAt = now;
+    if (dirty && credit >= 0.5) {
       dirty = false;
-      plots.hip.setData([buf.t, buf.hipRef, buf.hip]);
-      plots.knee.setData([buf.t, buf.kneeRef, buf.knee]);
-      plots.pressure.setData([buf.t, ...buf.p]);
-      stats.redraws += 1;
-      if (stats.lastRedrawAt) stats.maxGapMs = Math.max(stats.maxGapMs, now - stats.lastRedrawAt);
-      stats.lastRedrawAt = now;
+      credit = Math.max(-1, credit - 1);
+      if (draw()) {
+        stats.redraws += 1;
+        if (stats.lastRedrawAt) stats.maxGapMs = Math.max(stats.maxGapMs, now - stats.lastRedrawAt);
+        stats.lastRedrawAt = now;
+      }
     }
     if (now - lastBadgeAt > 200) { // words at 5 Hz: readable, cheap
       lastBadgeAt = now;
@@ -205,6 +278,14 @@ export async function mount(root, ctx) {
   }
   const off = stream.on(onMessage);
   raf = requestAnimationFrame(frameTick);
+  // A hidden page draws nothing (no frame is even asked for); it draws the newest window when shown.
+  function onVisibility() {
+    if (document.visibilityState !== "hidden" && !raf) {
+      dirty = true; stats.lastRedrawAt = 0; lastFrameAt = 0; credit = 1;
+      raf = requestAnimationFrame(frameTick);
+    }
+  }
+  document.addEventListener("visibilitychange", onVisibility);
 
   function resize() {
     for (const [name, p] of Object.entries(plots)) {
@@ -217,6 +298,8 @@ export async function mount(root, ctx) {
   return () => {
     off();
     cancelAnimationFrame(raf);
+    document.removeEventListener("visibilitychange", onVisibility);
+    if (seen) seen.disconnect();
     window.removeEventListener("resize", resize);
     for (const p of Object.values(plots)) p.destroy();
     if (frame) frame.src = "about:blank";

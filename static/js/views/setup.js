@@ -50,7 +50,7 @@ export async function mount(root, ctx) {
     value: ps.frequency_hz ?? d.frequency_hz, hint: "" });
   f.period = field({ id: "s-period", label: "or cycle period (s)", name: "trajectory.period_s", hint: "" });
   f.transition = field({ id: "s-transition", label: "Step transition time (s)", name: "trajectory.transition_s",
-    value: d.transition_s, hint: "square: 0 to 10 s" });
+    value: d.transition_s, hint: "square: 0.001 to 10 s" });
   const angleVal = (key, kind) => show(toDisplay(kind, ps[`${key}_rad`] ?? d[`${key}_rad`]));
   for (const j of JOINTS) {
     f[`${j}Mean`] = field({ id: `s-${j}-mean`, label: "", name: `trajectory.${j}_mean_rad`, value: angleVal(`${j}_mean`, j) });
@@ -127,7 +127,7 @@ export async function mount(root, ctx) {
         : `allowed 0 to ${show(toDisplay("amp", maxAmp))} ${u} at this mean (within ${show(dlo)} to ${show(dhi)} ${u})`;
     }
     const fr = num(f.frequency.input);
-    f.frequency.hint.textContent = `above 0, up to ${o.frequency_range_hz[1]} Hz (what the muscles follow: the preview says)`;
+    f.frequency.hint.textContent = `${o.frequency_range_hz[0]} to ${o.frequency_range_hz[1]} Hz (what the muscles follow: the preview says)`;
     f.period.hint.textContent = kind() === "recorded" ? "empty = the recording's own cycle" : (fr > 0 ? `= ${show(1 / fr, 3)} s` : "");
   }
 
