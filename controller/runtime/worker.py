@@ -106,9 +106,10 @@ class LiveState:
 def _try_realtime(priority: int = 20) -> dict:
     """Ask for SCHED_FIFO for the calling thread (the loop's) only; say whether it worked.
 
-    Called from the loop thread once its session's log writer thread exists, so the writer (and
-    anything else in the process) stays at normal priority and never competes with the loop at
-    real-time priority. Memory is locked (mlockall) so a page fault cannot stall a period."""
+    Called from the loop thread once its session's log writer thread (and a rig's receiver)
+    exists; those then get a lower real-time priority (:func:`_raise_helper_threads`), so they never
+    preempt the loop and no normal process keeps them off the processor while they hold the
+    interpreter lock. Memory is locked (mlockall) so a page fault cannot stall a period."""
     out: dict = {"policy": "SCHED_OTHER", "realtime": False, "error": None, "memory_locked": _MEMORY_LOCKED[0]}
     if not hasattr(os, "sched_setscheduler"):
         out["error"] = "no sched_setscheduler on this system"
@@ -122,6 +123,28 @@ def _try_realtime(priority: int = 20) -> dict:
 
 
 _MEMORY_LOCKED = [False]
+
+
+def _raise_helper_threads(priority: int) -> list[str]:
+    """SCHED_FIFO at ``priority`` for the process's other threads that exist now (the session's log
+    writer, a rig adapter's receiver): the names of those raised.
+
+    They hold the interpreter lock now and then: at normal priority, a busy computer can keep one
+    off the processor while it holds it, and the real-time loop then waits for the lock for tens
+    of milliseconds (a rig's 100 ms watchdog vents). Each of them blocks in a queue or a socket
+    between short bursts, so at real-time priority they cost the rest of the computer nothing."""
+    raised = []
+    me = threading.get_native_id()
+    for thread in threading.enumerate():
+        tid = thread.native_id
+        if tid is None or tid == me or not thread.is_alive():
+            continue
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            raised.append(thread.name)
+        except (OSError, AttributeError):
+            pass
+    return raised
 
 
 def _lock_memory() -> None:
@@ -384,7 +407,9 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
 
     def observer(s) -> None:
         if not seen:
-            realtime.update(_try_realtime())  # the loop thread only (see _try_realtime)
+            realtime.update(_try_realtime())  # the loop thread (see _try_realtime)
+            if realtime.get("realtime"):
+                realtime["helper_threads"] = _raise_helper_threads(realtime["priority"] - 5)
         link_countdown[0] -= 1
         if link_countdown[0] <= 0:  # the device's own counters, no lock, no wait: a few microseconds
             link_countdown[0] = link_every
