@@ -554,7 +554,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 # Commands that live in modules of their own: each module has ``register(sub, with_params)``,
 # which adds its sub-parser(s) and sets ``func``. Their imports at module level stay light (the
 # heavy ones go inside the handlers), so that ``airgait --help`` stays fast.
-COMMAND_MODULES: tuple[str, ...] = ("app.bench_cli", "app.serve_cli", "app.emulator_cli", "app.diagnose_cli")
+COMMAND_MODULES: tuple[str, ...] = ("app.bench_cli", "app.serve_cli", "app.emulator_cli", "app.diagnose_cli",
+                                    "app.report_cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
