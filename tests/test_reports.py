@@ -184,6 +184,31 @@ def test_the_page_is_print_ready_self_contained_and_says_the_same(session):
     assert DISPLAY_NAME.split()[0] not in source
 
 
+def test_text_from_the_files_is_escaped_and_any_script_prints(session):
+    note = "Knee < 5\u00b0 & hip > 10\u00b0 <script>alert(1)</script> <b>bold?</b>"
+    reports.set_note(session, note, ("zoe", "Zo\u00eb \u0141ukasiewicz-\u0394\u03b7\u03bc\u03b7\u03c4\u03c1\u03af\u03bf\u03c5"))
+    page = reports.report_html(session).decode()
+    assert "<script" not in page.lower() and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
+    text = pdf_text(reports.report_pdf(session))
+    assert note in text  # markup printed as text, not interpreted
+    assert "Zo\u00eb \u0141ukasiewicz-\u0394\u03b7\u03bc\u03b7\u03c4\u03c1\u03af\u03bf\u03c5" in text
+
+
+def test_a_findings_interval_and_units_are_printed(session):
+    diagnosis = json.loads((session / "diagnosis.json").read_text())
+    diagnosis["findings"] = [{"cause": "passive_stiffness", "where": "knee", "estimate": {"stiffness_nm_per_rad": 1.25},
+                              "interval": {"stiffness_nm_per_rad": [1.1, 1.4]}, "gain_percent": 41.0},
+                             {"cause": "sensor_offset", "where": "hip", "estimate": {"offset_rad": 0.0125},
+                              "gain_percent": 12.5}]
+    (session / "diagnosis.json").write_text(json.dumps(diagnosis))
+    from app.reports.layout import document
+
+    cells = " | ".join(" ".join(map(str, row)) for section in document(reports.build_report(session))
+                       for block in section.blocks if block[0] == "table" for row in block[2])
+    assert "passive_stiffness knee stiffness 1.250 N\u00b7m/rad 1.100 N\u00b7m/rad .. 1.400 N\u00b7m/rad 41.0 %" in cells
+    assert "sensor_offset hip offset 12.5 mrad (0.72\u00b0) not estimated 12.5 %" in cells
+
+
 def test_metrics_come_from_the_log_when_meta_json_has_none(session):
     before = reports.build_report(session)
     meta = json.loads((session / "meta.json").read_text())

@@ -196,11 +196,14 @@ def draw_figures(session_dir: str | Path, data: dict, fallback_links=None) -> di
 
 
 def _draw(folder: Path, data: dict, fallback_links) -> dict[str, bytes]:
-    from app.server.progress import read_session_log, run_rows, session_links
+    from app.server.progress import LogUnreadable, read_session_log, run_rows, session_links
 
-    from .data import read_json_object
+    from .data import ReportError, read_json_object
 
-    log = read_session_log(folder)
+    try:
+        log = read_session_log(folder)
+    except LogUnreadable as error:
+        raise ReportError(f"{folder / 'log.csv'}: {error}") from None
     if fallback_links is None:
         from controller.model.params import default_params
 

@@ -109,13 +109,15 @@ _SUFFIX_UNITS: tuple[tuple[str, str], ...] = (
 
 def quantity(key: str, value: Any) -> str:
     """A value named by a key with a unit suffix (``mass_kg``, ``offset_rad``, ``force_factor``)."""
-    if key.endswith("_rad"):
+    if key.endswith("_rad") and not key.endswith("_per_rad"):
         return angle_error(value)
     if key.endswith("_fraction"):
         return percent(value, 0)
     if key.endswith("_factor"):
         x = finite(value)
         return DASH if x is None else f"\u00d7 {x:.3f}"
+    if key.endswith("_s") and finite(value) is not None and abs(finite(value)) < 1:
+        return number(1000 * finite(value), "ms", 4)
     for suffix, unit in _SUFFIX_UNITS:
         if key.endswith(suffix):
             return number(value, unit, 4)

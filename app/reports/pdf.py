@@ -60,6 +60,18 @@ def _p(text: str, style):
     return Paragraph(escape(str(text)).replace("\n", "<br/>"), style)
 
 
+MAX_CELL_CHARS = 2000
+
+
+def _cell_text(value) -> str:
+    """A table cell's text, at most :data:`MAX_CELL_CHARS` (a cell is a line of a table: longer text
+    from a file is cut, saying how much; notes and addenda are paragraphs, never cut)."""
+    text = str(value)
+    if len(text) <= MAX_CELL_CHARS:
+        return text
+    return f"{text[:MAX_CELL_CHARS]}... ({len(text) - MAX_CELL_CHARS} more characters in the session's files)"
+
+
 def _is_hash(text: str) -> bool:
     return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
 
@@ -76,10 +88,11 @@ def _table(rows: list[list], header: bool, widths, styles):
     from reportlab.lib import colors
     from reportlab.platypus import Table, TableStyle
 
-    cells = [[_p(c, styles["mono"] if _is_hash(str(c)) else
+    cells = [[_p(_cell_text(c), styles["mono"] if _is_hash(str(c)) else
                  (styles["head"] if header and r == 0 else styles["cell"])) for c in row]
              for r, row in enumerate(rows)]
-    table = Table(cells, colWidths=widths, repeatRows=1 if header else 0, hAlign="LEFT")
+    # A row taller than a page (a long text from a file) is split across pages, not refused.
+    table = Table(cells, colWidths=widths, repeatRows=1 if header else 0, hAlign="LEFT", splitInRow=1)
     style = [("GRID", (0, 0), (-1, -1), 0.4, colors.HexColor("#c8c8c8")),
              ("VALIGN", (0, 0), (-1, -1), "TOP"),
              ("LEFTPADDING", (0, 0), (-1, -1), 3), ("RIGHTPADDING", (0, 0), (-1, -1), 3),
