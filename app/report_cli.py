@@ -129,7 +129,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
             raise CliError("--meaning is required: reviewed or approved")
         entry = reports.sign_report(target, _signer(args, form), args.meaning, note=args.note, audit=no_audit)
-        print(f"signed    {entry['file']} ({entry['meaning']}) by {entry['display_name']} on {fmt.clock(entry['time_utc'])}")
+        print(f"signed    {entry['file']} ({entry['meaning']}) by {entry['display_name']} on "
+              f"{fmt.clock(entry['time_utc'])}")
         print(f"sha256    {entry['sha256']}")
         print(f"stored    {Path(target) / 'reports' / entry['file']}")
         return 0

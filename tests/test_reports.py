@@ -186,12 +186,13 @@ def test_the_page_is_print_ready_self_contained_and_says_the_same(session):
 
 def test_text_from_the_files_is_escaped_and_any_script_prints(session):
     note = "Knee < 5\u00b0 & hip > 10\u00b0 <script>alert(1)</script> <b>bold?</b>"
-    reports.set_note(session, note, ("zoe", "Zo\u00eb \u0141ukasiewicz-\u0394\u03b7\u03bc\u03b7\u03c4\u03c1\u03af\u03bf\u03c5"))
+    author = "Zo\u00eb \u0141ukasiewicz-\u0394\u03b7\u03bc\u03b7\u03c4\u03c1\u03af\u03bf\u03c5"  # Latin, Polish, Greek
+    reports.set_note(session, note, ("zoe", author))
     page = reports.report_html(session).decode()
     assert "<script" not in page.lower() and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
     text = pdf_text(reports.report_pdf(session))
     assert note in text  # markup printed as text, not interpreted
-    assert "Zo\u00eb \u0141ukasiewicz-\u0394\u03b7\u03bc\u03b7\u03c4\u03c1\u03af\u03bf\u03c5" in text
+    assert author in text
 
 
 def test_a_findings_interval_and_units_are_printed(session):
@@ -205,7 +206,9 @@ def test_a_findings_interval_and_units_are_printed(session):
 
     cells = " | ".join(" ".join(map(str, row)) for section in document(reports.build_report(session))
                        for block in section.blocks if block[0] == "table" for row in block[2])
-    assert "passive_stiffness knee stiffness 1.250 N\u00b7m/rad 1.100 N\u00b7m/rad .. 1.400 N\u00b7m/rad 41.0 %" in cells
+    nm_per_rad = "N\u00b7m/rad"
+    assert (f"passive_stiffness knee stiffness 1.250 {nm_per_rad} 1.100 {nm_per_rad} .. 1.400 {nm_per_rad} "
+            f"41.0 %") in cells
     assert "sensor_offset hip offset 12.5 mrad (0.72\u00b0) not estimated 12.5 %" in cells
 
 

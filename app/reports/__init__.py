@@ -27,9 +27,9 @@ from __future__ import annotations
 
 from .data import ReportConflict, ReportError, ReportNotFound, build_report
 from .export import export_patient, export_patient_zip, write_patient_export
-from .signing import (MEANINGS, add_addendum, draft_report, no_audit, report_data, report_html, report_pdf, report_status,
-                      set_note, sign_report, verify_report)
+from .signing import (MEANINGS, add_addendum, draft_report, no_audit, report_data, report_html, report_pdf,
+                      report_status, set_note, sign_report, verify_report)
 
-__all__ = ["MEANINGS", "ReportConflict", "ReportError", "ReportNotFound", "add_addendum", "build_report", "draft_report", "export_patient", "export_patient_zip",
-           "no_audit", "report_data", "report_html", "report_pdf", "report_status", "set_note", "sign_report",
-           "verify_report", "write_patient_export"]
+__all__ = ["MEANINGS", "ReportConflict", "ReportError", "ReportNotFound", "add_addendum", "build_report",
+           "draft_report", "export_patient", "export_patient_zip", "no_audit", "report_data", "report_html",
+           "report_pdf", "report_status", "set_note", "sign_report", "verify_report", "write_patient_export"]

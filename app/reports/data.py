@@ -204,8 +204,9 @@ def _alarms(events: list[dict]) -> tuple[list[dict], list[dict]]:
     for e in events:
         kind = e.get("kind")
         if kind == "alarm":
-            alarms.append({"time_s": float(e["time_s"]), "priority": _str(e.get("priority")), "code": _str(e.get("code")),
-                           "text": _str(e.get("text")), "user": _str(e.get("user")), "ack": None})
+            alarms.append({"time_s": float(e["time_s"]), "priority": _str(e.get("priority")),
+                           "code": _str(e.get("code")), "text": _str(e.get("text")), "user": _str(e.get("user")),
+                           "ack": None})
         elif kind == "ack":
             code = _str(e.get("code"))
             for alarm in alarms:

@@ -120,13 +120,15 @@ def export_patient(sessions_dir: str | Path, patient_id: str, out: BinaryIO, wit
             files.append({"path": arcname, "bytes": size, "sha256": digest.hexdigest()})
             sums.append(f"{digest.hexdigest()}  {arcname}")
         manifest = {"format": EXPORT_FORMAT, "patient_id": patient_id, "with_names": bool(with_names),
-                    "left_out": left_out, "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                    "left_out": left_out,
+                    "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                     "software": _version(), "sessions": sessions, "files": files, "problems": problems}
         manifest_bytes = _json_bytes(manifest)
         archive.writestr("manifest.json", manifest_bytes)
         sums.append(f"{hashlib.sha256(manifest_bytes).hexdigest()}  manifest.json")
         archive.writestr("SHA256SUMS", "\n".join(sums) + "\n")
-    audit("patient.export", patient_id, {"sessions": len(sessions), "files": len(files), "with_names": bool(with_names)})
+    audit("patient.export", patient_id,
+          {"sessions": len(sessions), "files": len(files), "with_names": bool(with_names)})
     return manifest
 
 

@@ -10,7 +10,7 @@ import base64
 import html
 
 from . import fmt
-from .layout import Section, document, status_line, title_line
+from .layout import Section, document, is_hash, status_line, title_line
 
 CSS = """
 :root { --text: #1a1a1a; --muted: #555; --rule: #c8c8c8; --draft: #8a5a00; --signed: #1d5c2e;
@@ -18,15 +18,17 @@ CSS = """
 body { font-family: "DejaVu Sans", Arial, Helvetica, sans-serif; color: var(--text); margin: 0 auto;
        max-width: 190mm; padding: var(--space-3); line-height: 1.4; font-size: 0.95rem; }
 h1 { font-size: var(--text-lg); margin: 0 0 var(--space-1); }
-h2 { font-size: 1.1rem; border-bottom: 1px solid var(--rule); padding-bottom: 2px; margin: var(--space-3) 0 var(--space-2); }
+h2 { font-size: 1.1rem; border-bottom: 1px solid var(--rule); padding-bottom: 2px;
+     margin: var(--space-3) 0 var(--space-2); }
 .status { font-weight: bold; padding: var(--space-1) var(--space-2); border: 2px solid; display: inline-block; }
 .status.draft { color: var(--draft); } .status.signed { color: var(--signed); }
 table { border-collapse: collapse; width: 100%; margin: var(--space-2) 0; font-size: var(--text-sm); }
 th, td { border: 1px solid var(--rule); padding: 3px 6px; text-align: left; vertical-align: top; }
 th { background: #f0f0f0; }
 table.kv th { width: 38%; font-weight: normal; background: #f7f7f7; }
-td.hash, table.files td:last-child { font-family: "DejaVu Sans Mono", monospace; font-size: 0.75rem; word-break: break-all; }
-pre.note { white-space: pre-wrap; font-family: inherit; border-left: 3px solid var(--rule); padding-left: var(--space-2); }
+td.hash { font-family: "DejaVu Sans Mono", monospace; font-size: 0.75rem; word-break: break-all; }
+pre.note { white-space: pre-wrap; font-family: inherit; border-left: 3px solid var(--rule);
+           padding-left: var(--space-2); }
 figure { margin: var(--space-2) 0; } figure img { width: 100%; height: auto; }
 figcaption { font-size: var(--text-sm); color: var(--muted); }
 footer { margin-top: var(--space-3); font-size: 0.75rem; color: var(--muted); }
@@ -56,7 +58,8 @@ def _block(block: tuple, figures: dict[str, bytes]) -> str:
         return f'<table class="kv">{rows}</table>'
     if kind == "table":
         head = "".join(f'<th scope="col">{_esc(h)}</th>' for h in block[1])
-        body = "".join("<tr>" + "".join(f"<td>{_esc(c)}</td>" for c in row) + "</tr>" for row in block[2])
+        body = "".join("<tr>" + "".join(f'<td class="hash">{_esc(c)}</td>' if is_hash(c) else f"<td>{_esc(c)}</td>"
+                                        for c in row) + "</tr>" for row in block[2])
         return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
     if kind == "figure":
         name, caption = block[1], block[2]
@@ -86,7 +89,8 @@ def render_html(data: dict, figures: dict[str, bytes], entries: list[dict] | Non
     extra = f"<p>{_esc(version_note)}</p>" if version_note else ""
     page = (
         "<!DOCTYPE html>\n"
-        f'<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">'
+        '<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
         f"<title>{_esc(title_line(data))}</title><style>{CSS}</style></head><body>"
         f"<header><h1>{_esc(title_line(data))}</h1>"
         f'<p class="status {"signed" if signed else "draft"}">{_esc(status)}</p>{extra}</header>'

@@ -39,6 +39,12 @@ class Section:
     page_break: bool = False
 
 
+def is_hash(text) -> bool:
+    """A SHA-256 in hex (printed in a monospaced face, broken anywhere)."""
+    text = str(text)
+    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
+
+
 def title_line(data: dict) -> str:
     patient = f", patient {data['patient_id']}" if data.get("patient_id") else ""
     return f"Session report {data['session_id']}{patient}"
@@ -83,7 +89,8 @@ def _trajectory_rows(st: dict) -> list[tuple[str, str]]:
     traj = st["trajectory"]
     rows = [("Trajectory", traj.get("kind") or fmt.DASH)]
     if traj.get("frequency_hz") is not None:
-        rows.append(("Frequency", f"{fmt.number(traj['frequency_hz'], 'Hz')} (cycle {fmt.seconds(traj.get('period_s'))})"))
+        cycle = fmt.seconds(traj.get("period_s"))
+        rows.append(("Frequency", f"{fmt.number(traj['frequency_hz'], 'Hz')} (cycle {cycle})"))
     elif traj.get("period_s") is not None:
         rows.append(("Cycle period", fmt.seconds(traj["period_s"])))
     for key in ("file", "recording_id"):
@@ -174,9 +181,9 @@ def _alarms(data: dict) -> Section:
         rows = []
         for n, a in enumerate(alarms, start=1):
             ack = a.get("ack")
+            acked = f"{ack.get('user') or fmt.DASH} at {fmt.seconds(ack['time_s'])}" if ack else "not acknowledged"
             rows.append([f"!{n}", fmt.seconds(a["time_s"]), a.get("priority") or fmt.DASH, a.get("code") or fmt.DASH,
-                         a.get("text") or fmt.DASH,
-                         f"{ack.get('user') or fmt.DASH} at {fmt.seconds(ack['time_s'])}" if ack else "not acknowledged"])
+                         a.get("text") or fmt.DASH, acked])
         blocks.append(("table", ["", "Time", "Priority", "Code", "Alarm", "Acknowledged"], rows))
     else:
         blocks.append(("para", "No alarm was raised."))

@@ -14,7 +14,7 @@ import io
 from pathlib import Path
 from xml.sax.saxutils import escape
 
-from .layout import Section, document, status_line, title_line
+from .layout import Section, document, is_hash, status_line, title_line
 
 FONT, FONT_BOLD, FONT_MONO = "AirgaitSans", "AirgaitSans-Bold", "AirgaitMono"
 _FONTS_READY = False
@@ -72,10 +72,6 @@ def _cell_text(value) -> str:
     return f"{text[:MAX_CELL_CHARS]}... ({len(text) - MAX_CELL_CHARS} more characters in the session's files)"
 
 
-def _is_hash(text: str) -> bool:
-    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
-
-
 def _widths(rows: list[list], width: float) -> list[float]:
     """Column widths in proportion to each column's longest text (a word's length at least), so that
     short columns stay narrow and long ones wrap least."""
@@ -88,7 +84,7 @@ def _table(rows: list[list], header: bool, widths, styles):
     from reportlab.lib import colors
     from reportlab.platypus import Table, TableStyle
 
-    cells = [[_p(_cell_text(c), styles["mono"] if _is_hash(str(c)) else
+    cells = [[_p(_cell_text(c), styles["mono"] if is_hash(c) else
                  (styles["head"] if header and r == 0 else styles["cell"])) for c in row]
              for r, row in enumerate(rows)]
     # A row taller than a page (a long text from a file) is split across pages, not refused.

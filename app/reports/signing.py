@@ -32,7 +32,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from . import fmt
-from .data import ReportConflict, ReportError, ReportNotFound, build_report, content_sha256, json_safe, session_folder, sha256_file
+from .data import (ReportConflict, ReportError, ReportNotFound, build_report, content_sha256, json_safe,
+                   session_folder, sha256_file)
 from .record import (RECORD_NAME, REPORTS_DIR, append_entry, locked, pdf_name, read_record, reports_dir,
                      write_atomic)
 
@@ -187,10 +188,11 @@ def sign_report(session_dir: str | Path, signer: Signer, meaning: str, note: str
         data = build_report(folder, note=note_record, fallback_links=fallback_links)
         if not data["session"]["finished"]:
             raise ReportConflict(f"{folder / 'meta.json'}: the session is {data['session']['status']}; "
-                              f"sign its report when it has ended")
+                                 f"sign its report when it has ended")
         if expect_content_sha256 is not None and expect_content_sha256 != data["content_sha256"]:
-            raise ReportConflict(f"content_sha256: the report changed since it was read (now {data['content_sha256'][:12]}"
-                              f"..., read {str(expect_content_sha256)[:12]}...); read it again before signing")
+            raise ReportConflict(f"content_sha256: the report changed since it was read (now "
+                                 f"{data['content_sha256'][:12]}..., read {str(expect_content_sha256)[:12]}...); "
+                                 f"read it again before signing")
         from .figures import draw_figures
 
         figures = draw_figures(folder, data, fallback_links)
@@ -227,7 +229,7 @@ def add_addendum(session_dir: str | Path, signer: Signer, text: str, meaning: st
         entries, _ = read_record(folder)
         if not _signed(entries):
             raise ReportConflict("the report is not signed yet: an addendum adds to a signed report (sign it, or "
-                              "change the draft's note)")
+                                 "change the draft's note)")
         data, figures = _frozen(folder, entries)
         entry = {"kind": "addendum", "user": user, "display_name": display, "meaning": meaning or "author",
                  "time_utc": _now(), "text": text, "content_sha256": data["content_sha256"]}
@@ -384,8 +386,8 @@ def verify_report(target: str | Path, sessions_dir: str | Path | None = None) ->
             if entry.get("sha256") == digest:
                 result.update(session_id=folder.name, version=entry.get("version"),
                               entries=[e for e in entries if e.get("version", 0) <= entry.get("version", 0)])
-                result["lines"] = [f"{target.name} is {entry.get('file')} of session {folder.name}"
-                                   + (f" (superseded by v{len(entries)})" if entry.get("version") != len(entries) else "")]
+                later = f" (superseded by v{len(entries)})" if entry.get("version") != len(entries) else ""
+                result["lines"] = [f"{target.name} is {entry.get('file')} of session {folder.name}{later}"]
                 result["lines"] += [_describe(e) for e in result["entries"]]
                 # The file is one signed; it verifies only if its session's record and files do too
                 # (an edit anywhere in the record, or a removed entry, leaves nothing to trust).
@@ -400,5 +402,6 @@ def verify_report(target: str | Path, sessions_dir: str | Path | None = None) ->
                                   f"{signed_as[0].get('sha256')})")
     else:
         where = f" under {sessions_dir}" if sessions_dir is not None else " beside it"
-        result["problems"].append(f"{target}: not a signed report: no signature record{where} holds its SHA-256 {digest}")
+        result["problems"].append(f"{target}: not a signed report: no signature record{where} holds its SHA-256 "
+                                  f"{digest}")
     return result
