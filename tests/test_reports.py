@@ -59,7 +59,9 @@ def made(tmp_path_factory):
     (folder / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in [ADJUSTMENTS[0], ADJUSTMENTS[1],
                                                                                 ALARM, ACK]))
     (folder / "session.json").write_text(json.dumps({"format": "airgait-server-session/1", "patient_id": PATIENT,
-                                                     "notes": SESSION_NOTES, "request": {"duration_s": 10}}))
+                                                     "notes": SESSION_NOTES, "request": {
+                                                         "duration_s": 10, "patient_id": PATIENT,
+                                                         "notes": SESSION_NOTES}}))
     (root / "_patients").mkdir()
     (root / "_patients" / f"{PATIENT}.json").write_text(json.dumps(
         {"id": PATIENT, "display_name": DISPLAY_NAME, "notes": PATIENT_NOTES, "settings": {}, "created": "2026"}))
@@ -418,6 +420,8 @@ def test_export_without_names_and_with_them(signed, tmp_path):
     named = zipfile.ZipFile(io.BytesIO(reports.export_patient_zip(root, PATIENT, with_names=True)))
     assert json.loads(named.read("patient.json"))["display_name"] == DISPLAY_NAME
     assert json.loads(named.read("sessions/s1/session.json"))["notes"] == SESSION_NOTES
+    assert json.loads(named.read("sessions/s1/session.json"))["request"]["notes"] == SESSION_NOTES
+    assert json.loads(plain.read("sessions/s1/session.json"))["request"]["patient_id"] == PATIENT
     assert json.loads(named.read("manifest.json"))["with_names"]
 
     with pytest.raises(ReportError, match="no patient record"):

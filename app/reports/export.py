@@ -7,8 +7,9 @@ Layout of the zip::
     patient.json             the patient's record (``_patients/<id>.json``); without names: no
                              ``display_name`` and no ``notes`` (free text that may name the patient)
     sessions/<id>/log.csv, meta.json, events.jsonl, diagnosis.json, session.json (without names: no
-                             ``notes``), reports/ (the signed PDFs, their record, the frozen data and
-                             figures: ``airgait report verify`` works on the unpacked folder)
+                             ``notes``, its own or its request's), reports/ (the signed PDFs, their
+                             record, the frozen data and figures: ``airgait report verify`` works on
+                             the unpacked folder)
 
 Display names and free-text notes only when asked (``with_names``). The signed reports go as they
 were signed (a report never holds the patient's display name; its therapist's note is part of
@@ -38,6 +39,16 @@ NAME_FIELDS = ("display_name", "notes")
 
 def _json_bytes(value) -> bytes:
     return (json.dumps(value, indent=2, ensure_ascii=False, allow_nan=False) + "\n").encode("utf-8")
+
+
+def _without_names(value):
+    """``value`` without any ``display_name`` or ``notes`` key, at any depth (session.json holds the
+    notes twice: its own and its request's)."""
+    if isinstance(value, dict):
+        return {k: _without_names(v) for k, v in value.items() if k not in NAME_FIELDS}
+    if isinstance(value, list):
+        return [_without_names(v) for v in value]
+    return value
 
 
 def _report_files(folder: Path) -> list[Path]:
@@ -71,12 +82,13 @@ def export_patient(sessions_dir: str | Path, patient_id: str, out: BinaryIO, wit
     patient = read_json_object(record_path, problems := [])
     if patient is None and not folders:
         raise ReportNotFound(f"patient {patient_id}: no patient record ({record_path}) and no session of this patient "
-                          f"under {root}")
-    left_out = [] if with_names else [f"patient.json: {', '.join(NAME_FIELDS)}", f"{SERVER_FILE}: notes"]
+                             f"under {root}")
+    left_out = [] if with_names else [f"patient.json: {', '.join(NAME_FIELDS)}",
+                                      f"{SERVER_FILE}: {', '.join(NAME_FIELDS)} (its request's too)"]
     entries: list[tuple[str, bytes | Path]] = []
     if patient is not None:
         if not with_names:
-            patient = {k: v for k, v in patient.items() if k not in NAME_FIELDS}
+            patient = _without_names(patient)
         entries.append(("patient.json", _json_bytes(patient)))
     sessions = []
     for folder in folders:
@@ -89,7 +101,7 @@ def export_patient(sessions_dir: str | Path, patient_id: str, out: BinaryIO, wit
                 server = read_json_object(path, problems)
                 if server is None:
                     continue
-                entries.append((prefix + name, _json_bytes({k: v for k, v in server.items() if k != "notes"})))
+                entries.append((prefix + name, _json_bytes(_without_names(server))))
             else:
                 entries.append((prefix + name, path))
         reports = _report_files(folder)
