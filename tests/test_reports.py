@@ -296,6 +296,24 @@ def test_a_changed_pdf_or_an_edited_record_does_not_verify(signed, tmp_path):
     assert not one["ok"] and "changed since it was signed" in one["problems"][0]
 
 
+def test_a_signed_report_stays_as_signed_when_the_session_files_change(signed):
+    with open(signed / "events.jsonl", "a") as handle:
+        handle.write(json.dumps({"time_s": 9.0, "kind": "alarm", "user": "system", "priority": "high",
+                                 "code": "late", "text": "added after signing"}) + "\n")
+    page = reports.report_html(signed).decode()
+    assert "events.jsonl changed since signing" in page and "added after signing" not in page
+    assert len(reports.report_data(signed)["alarms"]) == 1
+    assert reports.verify_report(signed)["ok"]  # the signed files themselves are untouched
+    frozen = signed / "reports" / "report-v1.json"
+    data = json.loads(frozen.read_text())
+    data["alarms"] = []
+    frozen.write_text(json.dumps(data))
+    result = reports.verify_report(signed)
+    assert not result["ok"] and any("report-v1.json: changed since it was signed" in p for p in result["problems"])
+    with pytest.raises(ReportError, match="report-v1.json: changed since it was signed"):
+        reports.report_html(signed)
+
+
 @pytest.mark.parametrize("edit, needle", [
     (lambda r: r["entries"][0].update(meaning="approved"), "hash does not match its content"),
     (lambda r: r["entries"][0].update(time_utc="2020-01-01T00:00:00+00:00"), "hash does not match its content"),
