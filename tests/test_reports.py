@@ -535,3 +535,12 @@ def test_cli_export(session, capsys, tmp_path):
 def test_cli_bad_inputs_are_one_line(session, capsys, tmp_path, argv, needles):
     argv = [a.format(s=session, tmp=tmp_path, missing=tmp_path / "missing") for a in argv]
     one_line(capsys, *argv, needles=needles)
+
+
+def test_approach_and_retreat_are_the_shaded_spans():
+    from app.reports.figures import _phase_spans
+
+    t = np.arange(10) * 0.5
+    phase = np.array(["approach"] * 3 + ["run"] * 5 + ["retreat"] * 2)
+    assert _phase_spans(t, phase) == [(0.0, 1.0, "approach"), (4.0, 4.5, "retreat")]
+    assert _phase_spans(t, np.array(["run"] * 10)) == [] and _phase_spans(t, None) == []

@@ -52,15 +52,12 @@ def _png(fig) -> bytes:
 
 
 def _phase_spans(t: np.ndarray, phase: np.ndarray | None) -> list[tuple[float, float, str]]:
+    """(start, end, phase) of each stretch of rows outside the run phase."""
     if phase is None or len(t) == 0:
         return []
-    spans, start = [], 0
-    for i in range(1, len(t) + 1):
-        if i == len(t) or phase[i] != phase[start]:
-            if phase[start] != "run":
-                spans.append((float(t[start]), float(t[i - 1]), str(phase[start])))
-            start = i
-    return spans
+    starts = np.concatenate(([0], np.flatnonzero(phase[1:] != phase[:-1]) + 1))
+    ends = np.concatenate((starts[1:] - 1, [len(t) - 1]))
+    return [(float(t[a]), float(t[b]), str(phase[a])) for a, b in zip(starts, ends) if phase[a] != "run"]
 
 
 def _marks(ax, data: dict, label: bool) -> None:
