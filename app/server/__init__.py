@@ -29,10 +29,10 @@ from pydantic import BaseModel
 from controller import __version__
 
 from .manager import ApiError, SessionManager, _field_loc
-from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, AnklePathsOut, DeviceOut, HealthOut, LiveMessage,
-                     OrthosisOut, PatientCreate, PatientOut, PatientPatch, PatientSettings, PreviewOut, ProgressOut,
-                     RecordingOut, SessionList, SessionOut, SessionRequest, SessionSummary, StopOut, ViewerShow,
-                     ViewerState)
+from .models import (MAX_DURATION_S, MAX_FREQUENCY_HZ, STATUSES, AdjustOut, AdjustRequest, AnklePathsOut, DeviceOut,
+                     HealthOut, LiveMessage, OrthosisOut, PatientCreate, PatientOut, PatientPatch, PatientSettings,
+                     PreviewOut, ProgressOut, RecordingOut, SessionEventsOut, SessionList, SessionOut, SessionRequest,
+                     SessionSummary, StopOut, ViewerShow, ViewerState)
 from .relay import register_viewer_routes
 from .security import COOKIE_NAME, LOOPBACK_NAMES, Guard, cookie_value
 from .store import ID_PATTERN, Store, StoreError, json_safe, now_iso
@@ -254,6 +254,19 @@ def create_app(sessions_dir: str | Path = "sessions", token: str | None = None, 
               tags=["sessions"], summary="Soft stop: back to rest (at most 2 s), then vent")
     async def stop_session(session_id: SessionId):
         return manager().soft_stop(session_id)
+
+    @app.post("/api/sessions/{session_id}/adjust", response_model=AdjustOut, tags=["sessions"],
+              responses={**GUARDED, **NOT_FOUND, 409: _err("the session is not running, or not in its run phase"),
+                         503: _err("the loop could not take the change in time")},
+              summary="Live adjustment: amplitude per joint, speed, base force, guidance; checked, then ramped in")
+    def adjust_session(session_id: SessionId, req: AdjustRequest):
+        # The one shared token has no user name: the accounts work passes the signed-in user here.
+        return manager().adjust(session_id, req, user="token")
+
+    @app.get("/api/sessions/{session_id}/events", response_model=SessionEventsOut,
+             responses={**GUARDED, **NOT_FOUND}, tags=["sessions"], summary="The session's events.jsonl")
+    def session_events(session_id: SessionId):
+        return manager().session_events(session_id)
 
     @app.post("/api/stop", response_model=StopOut, responses=GUARDED, tags=["sessions"],
               summary="Emergency stop: vent every muscle at once, whatever runs")

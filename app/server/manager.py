@@ -12,7 +12,7 @@ from typing import Any
 from controller.model.facts import DEFAULT_FREQUENCY_HZ, HANGING_POSTURE_RAD, JOINT_NAMES
 from controller.model.params import OrthosisParams, ParameterError
 
-from .models import PatientSettings, SessionRequest
+from .models import AdjustRequest, PatientSettings, SessionRequest
 from .store import Store, StoreError, json_safe, now_iso, read_meta, write_server_file
 
 
@@ -53,6 +53,8 @@ class SessionManager:
         self.current: dict | None = None
         self._closing = False
         self._done = threading.Condition(self._lock)
+        self._adjust_lock = threading.Lock()  # one live adjustment at a time (the loop has one request slot)
+        self._request_no = 0
 
     # ------------------------------------------------------------------------- lifecycle
     @property
@@ -272,8 +274,10 @@ class SessionManager:
         start = _dt.datetime.now(_dt.timezone.utc)
         kind = req.trajectory.kind
         session_id = f"{start:%Y%m%dT%H%M%S}Z-{kind}-{secrets.token_hex(3)}"
+        checked_at = time.monotonic()
         config, params, trajectory, model, report, patient = self.build(req, session_id)
         self.refuse_infeasible(report, req, patient)
+        adjust = self._adjust_context(config, params, trajectory, model, patient, time.monotonic() - checked_at)
         folder = self.store.session_dir(session_id)
         with self._lock:
             if self.current is not None:
@@ -287,7 +291,7 @@ class SessionManager:
             write_server_file(folder, {"format": "airgait-server-session/1", "patient_id": req.patient_id,
                                        "notes": req.notes, "request": req.model_dump(mode="json")})
             self.store.add_session(row)
-            self.current = {"id": session_id, "session_no": no, "status": "pending"}
+            self.current = {"id": session_id, "session_no": no, "status": "pending", "adjust": adjust}
             self._ids[no] = session_id
             job = {"session_no": no, "config": config.model_dump(mode="json"),
                    "params": params.model_dump(mode="json"), "out_dir": str(self.store.root),
@@ -298,6 +302,182 @@ class SessionManager:
                 self._finish(no, "aborted", f"the loop process could not take the session: {error}")
                 raise ApiError(503, "the loop process is not available; try again", None, "unavailable") from None
         return self.session_out(session_id)
+
+    # ---------------------------------------------------------------- live adjustment
+    ADJUST_MARGIN_S = 0.012  # beyond the check: the live record's age, the loop's pick-up (a period each)
+    ADJUST_TRIES = 3
+
+    def _adjust_context(self, config, params, trajectory, model, patient, check_s: float) -> dict:
+        """What a running session's adjustments are checked against (the server's mirror of the
+        loop's AdjustableTrajectory, the controller as set, the session's parameters)."""
+        from controller.control.adjust import AdjustableTrajectory, guidance_of
+        from controller.control.controllers import make_controller
+
+        rate = config.rate_hz or params.control.rate_hz
+
+        def controller_for(traj):
+            return make_controller(config.controller, model, traj, config.base_force_n, config.lag_compensation,
+                                   rate)
+
+        first = controller_for(trajectory)
+        return {"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
+                "guidance": guidance_of(first), "controller_for": controller_for, "model": model, "rate_hz": rate,
+                "duration_s": config.duration_s, "seed": config.seed, "controller": config.controller,
+                "patient": patient, "params": params, "checks_s": [], "first_check_s": check_s, "approach_s": None,
+                "events": []}
+
+    def _approach_s(self, cur: dict) -> float | None:
+        ctx = cur["adjust"]
+        if ctx["approach_s"] is None:
+            meta = read_meta(self.store.session_dir(cur["id"]))
+            plan = (meta or {}).get("plan") or {}
+            if isinstance(plan.get("approach_s"), (int, float)):
+                ctx["approach_s"] = float(plan["approach_s"])
+        return ctx["approach_s"]
+
+    def settings_out(self, ctx: dict) -> dict:
+        from controller.control.adjust import RAMP_S
+
+        return {**ctx["adjustable"].settings.as_dict(), "guidance": ctx["guidance"], "ramp_s": RAMP_S}
+
+    def adjust(self, session_id: str, req: AdjustRequest, user: str) -> dict:
+        """Change a running session's settings (AdjustRequest) for ``user``: checked as a new session
+        would be, over the rest of the session from a ramp that begins a little ahead of the loop
+        (the check's duration ahead), handed to the loop (shared memory; it never waits), answered
+        with the session time the loop began the ramp. Every accepted field is recorded in the
+        session's events.jsonl. ApiError: 404 (no such session), 409 (not running, not in its run
+        phase, ended meanwhile), 422 (the field and why; nothing changes), 503 (the loop could not
+        take it in time)."""
+        from controller.control.adjust import FIELD_UNITS, RAMP_S, AdjustmentRefused, check_adjustment
+
+        arrived = time.monotonic()
+        with self._adjust_lock:
+            cur = self.current
+            if cur is None or cur["id"] != session_id:
+                row = self.store.get_session(session_id)
+                if row is None:
+                    raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+                raise ApiError(409, f"session {session_id} is not running (it is {row['status']}): only a running "
+                                    "session can be adjusted", None, "not_running")
+            ctx = cur["adjust"]
+            adjustable = ctx["adjustable"]
+            old = adjustable.settings
+            new = old.replace(**req.model_dump(exclude_none=True))
+            changed = old.changed(new)
+            start = check_s = None
+            answer: dict | None = None
+            # The check's duration ahead: the latest adjustments' (the median of three), else the
+            # session's own check at its start.
+            recent = sorted(ctx["checks_s"][-3:] or [ctx["first_check_s"]])
+            lead = 1.2 * recent[len(recent) // 2] + self.ADJUST_MARGIN_S
+            for _ in range(self.ADJUST_TRIES):
+                rec = self.live()
+                ours = rec is not None and rec.get("session_id") == session_id and rec.get("status") in (
+                    "approaching", "running", "retreating")
+                phase = rec.get("phase") if ours else None
+                if cur["status"] != "running" or phase is None:
+                    raise ApiError(409, f"session {session_id} is being prepared (pending): nothing moves yet; adjust "
+                                        "it once it runs", None, "not_running")
+                if phase != "run":
+                    raise ApiError(409, f"session {session_id} is in its {phase} phase: adjustments are taken in the "
+                                        "run phase (between the approach and the retreat)", None, "not_running")
+                approach_s = self._approach_s(cur)
+                if approach_s is None:
+                    raise ApiError(409, f"session {session_id} has no plan in its meta.json yet; try again", None,
+                                   "not_running")
+                start = rec["time_s"] - approach_s + lead
+                t0 = time.monotonic()
+                try:
+                    candidate = check_adjustment(adjustable, new, start, ctx["model"], ctx["duration_s"],
+                                                 ctx["rate_hz"], ctx["controller_for"], ctx["seed"], ctx["controller"])
+                except AdjustmentRefused as error:
+                    raise self._refusal(error, ctx) from None
+                check_s = time.monotonic() - t0
+                ctx["checks_s"] = (ctx["checks_s"] + [check_s])[-10:]
+                if not changed:
+                    break
+                self._request_no += 1
+                request_id = self._request_no
+                self.loop.adjust.send(cur["session_no"], request_id, start, new)
+                answer = self.loop.adjust.wait_answer(request_id, timeout_s=lead + 1.0, reached=True)
+                status = answer["status"] if answer is not None else None
+                if status == "scheduled":
+                    break
+                if status == "late":  # the check outlasted the lead: again, further ahead
+                    lead = 1.5 * check_s + self.ADJUST_MARGIN_S
+                    continue
+                raise ApiError(409, f"session {session_id} ended (or left its run phase) before the change could be "
+                                    "applied: nothing changed", None, "not_running")
+            else:
+                raise ApiError(503, f"the loop could not take the change in time (the check took "
+                                    f"{1e3 * check_s:.0f} ms): nothing changed; try again", None, "unavailable")
+            if not changed:
+                return {"session_id": session_id, "accepted": True, "request_id": None, "user": user, "changes": [],
+                        "settings": self.settings_out(ctx), "ramp_start_s": None, "ramp_end_s": None,
+                        "check_s": check_s, "latency_s": None, "reached_monotonic_s": None,
+                        "detail": "nothing to change: the values asked for are the current ones"}
+            ctx["adjustable"] = candidate
+            begin = answer["session_start_s"]
+            reached = answer.get("reached_monotonic_s")
+            if reached is None and self.current is not cur:
+                # The loop took it but the session ended before the ramp: it never moved the rig.
+                raise ApiError(409, f"session {session_id} ended before the change's ramp began: nothing changed",
+                               None, "not_running")
+            changes = [{"field": f, "old": getattr(old, f), "new": getattr(new, f), "unit": FIELD_UNITS[f]}
+                       for f in changed]
+            detail = (f"accepted: {', '.join(changed)} ramp in from {begin:.3f} s to {begin + RAMP_S:.3f} s of "
+                      "the session")
+            problem = self._record_adjustment(cur, ctx, user, request_id, begin, changes, RAMP_S)
+            if problem:
+                detail += f"; {problem}"
+            return {"session_id": session_id, "accepted": True, "request_id": request_id, "user": user,
+                    "changes": changes, "settings": self.settings_out(ctx), "ramp_start_s": begin,
+                    "ramp_end_s": begin + RAMP_S, "check_s": check_s,
+                    "latency_s": (reached - arrived) if reached is not None else None,
+                    "reached_monotonic_s": reached, "detail": detail}
+
+    def _refusal(self, error, ctx: dict) -> ApiError:
+        """An AdjustmentRefused as the client's error: 422 naming the field, 409 when the run ends first."""
+        if error.limit == "ended":
+            return ApiError(409, error.message, None, "not_running")
+        field = error.field or "body"
+        message = error.message
+        patient = ctx["patient"]
+        if patient is not None and error.limit == "range_of_motion" and error.joint in JOINT_NAMES:
+            narrowed = (patient.get("settings") or {}).get(f"{error.joint}_rom_rad")
+            if narrowed is not None:
+                message += (f" (the range of motion of patient {patient['id']}, {narrowed[0]:.3f} to "
+                            f"{narrowed[1]:.3f} rad, narrower than the orthosis's)")
+        kind = "value_error" if error.limit in ("value", "no_guidance") else "feasibility"
+        return ApiError(422, f"{field}: {message}", field, kind)
+
+    def _record_adjustment(self, cur: dict, ctx: dict, user: str, request_id: int, begin_s: float,
+                           changes: list[dict], ramp_s: float) -> str | None:
+        """One events.jsonl line per field changed (synced before the answer); a failure to write
+        (a full disk) is said, not raised: the change is in the rig and the log already."""
+        from controller.runtime.events import EVENTS_NAME, EventWriter
+
+        lines = []
+        try:
+            with EventWriter(self.store.session_dir(cur["id"]) / EVENTS_NAME) as writer:
+                for change in changes:
+                    lines.append(writer.append("adjust", begin_s, user, **change, ramp_s=ramp_s,
+                                               ramp_end_s=begin_s + ramp_s, request_id=request_id,
+                                               requested_utc=now_iso()))
+        except OSError as error:
+            return f"but the events file could not be written ({error.strerror or error})"
+        finally:
+            ctx["events"].extend(lines)
+        return None
+
+    def session_events(self, session_id: str) -> dict:
+        """GET /api/sessions/{id}/events: the session's events.jsonl, read tolerantly."""
+        from controller.runtime.events import scan_events
+
+        if self.store.get_session(session_id) is None:
+            raise ApiError(404, f"no session '{session_id}'", None, "not_found")
+        events, skipped = scan_events(self.store.session_dir(session_id))
+        return json_safe({"session_id": session_id, "events": events, "skipped": skipped})
 
     def emergency_stop(self) -> dict:
         """Vent every muscle at once, whatever runs (a flag the loop reads every period)."""
@@ -408,15 +588,31 @@ class SessionManager:
                 live = {k: rec[k] for k in ("time_s", "hip_ref_rad", "knee_ref_rad", "hip_rad", "knee_rad",
                                             "lateness_s", "periods", "phase", "link")}
         base = f"/api/sessions/{session_id}"
-        out["links"] = {"self": base, "log": f"{base}/log.csv", "meta": f"{base}/meta.json", "stop": f"{base}/stop"}
+        out["links"] = {"self": base, "log": f"{base}/log.csv", "meta": f"{base}/meta.json", "stop": f"{base}/stop",
+                        "adjust": f"{base}/adjust", "events": f"{base}/events"}
         out["live"] = json_safe(live)
         out["metrics"] = out["timing"] = None
+        out["settings"] = out["adjustments"] = None
+        if cur is not None and cur["id"] == session_id and cur.get("adjust") is not None:
+            out["settings"] = json_safe(self.settings_out(cur["adjust"]))
+            out["adjustments"] = json_safe(list(cur["adjust"]["events"]))
         if detail and out["status"] not in ("pending", "running", "approaching", "retreating"):
-            meta = read_meta(self.store.session_dir(session_id))
+            folder = self.store.session_dir(session_id)
+            meta = read_meta(folder)
             if meta:
                 out["metrics"] = json_safe(meta.get("metrics"))
                 out["timing"] = json_safe({k: meta.get(k) for k in ("pacer", "lateness", "realtime", "stop",
                                                                     "periods", "rate_hz") if k in meta})
+                adjusted = meta.get("adjustments")
+                if isinstance(adjusted, dict) and isinstance(adjusted.get("final"), dict) and all(
+                        isinstance(adjusted["final"].get(k), (int, float, type(None))) for k in (
+                            "hip_amplitude_fraction", "knee_amplitude_fraction", "period_s", "base_force_n",
+                            "guidance_fraction")) and isinstance(adjusted.get("ramp_s"), (int, float)):
+                    from controller.runtime.events import read_events
+
+                    out["settings"] = json_safe({**adjusted["final"], "guidance": None,
+                                                 "ramp_s": adjusted.get("ramp_s")})
+                    out["adjustments"] = json_safe(read_events(folder, "adjust"))
         if out["status"] not in ("pending", "approaching", "running", "retreating", "completed", "stopped",
                                  "aborted", "interrupted"):
             out["status"] = "interrupted"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, model_validator
 
 from controller.model.facts import CONTROLLER_NAMES, DEFAULT_FREQUENCY_HZ, PAPER_SINE_RAD
 
@@ -65,6 +65,8 @@ class Links(BaseModel):
     log: str
     meta: str
     stop: str
+    adjust: str | None = None
+    events: str | None = None
 
 
 class LinkOut(BaseModel):
@@ -97,6 +99,79 @@ class SessionLive(BaseModel):
     link: LinkOut | None = Field(default=None, description="the rig's link; null on the simulator")
 
 
+class AdjustRequest(BaseModel):
+    """A live adjustment of a running session (POST /api/sessions/{id}/adjust): the fields to
+    change, each to its new value (at least one); the others stay. Strict: numbers only (a
+    boolean is refused), no unknown field. Whether the orthosis can follow the session with the
+    change is checked before it is applied (docs/server.md)."""
+
+    model_config = _STRICT
+
+    hip_amplitude_fraction: StrictFloat | None = Field(
+        default=None, ge=0.0, le=2.0, description="the hip's amplitude as a fraction of the set amplitude, about the "
+                                                  "set mean (1: as set, 0: hold the mean)")
+    knee_amplitude_fraction: StrictFloat | None = Field(default=None, ge=0.0, le=2.0,
+                                                        description="the same for the knee")
+    period_s: StrictFloat | None = Field(default=None, gt=0.0, le=MAX_PERIOD_S,
+                                         description="the speed, as the cycle period [s]")
+    base_force_n: StrictFloat | None = Field(default=None, ge=0.0, le=1000.0,
+                                             description="the controller's base (co-contraction) force [N]")
+    guidance_fraction: StrictFloat | None = Field(
+        default=None, ge=0.0, le=2.0, description="the controller's guidance, where it has one (feedback: its gains, "
+                                                  "Kp x g, Kd x sqrt(g)); at most 1, the tuned gains")
+
+    @model_validator(mode="after")
+    def _something(self) -> "AdjustRequest":
+        if all(getattr(self, name) is None for name in type(self).model_fields):
+            raise ValueError("name at least one field to change: " + ", ".join(type(self).model_fields))
+        return self
+
+
+class AdjustSettings(BaseModel):
+    """What a live adjustment sets, as it stands (the latest values asked for)."""
+
+    hip_amplitude_fraction: float
+    knee_amplitude_fraction: float
+    period_s: float
+    base_force_n: float
+    guidance_fraction: float | None = Field(description="null: the controller has no guidance")
+    guidance: str | None = Field(default=None, description="what the guidance is for this controller (null: none)")
+    ramp_s: float = Field(description="how long every change ramps in")
+
+
+class AdjustChange(BaseModel):
+    field: str
+    old: float | None
+    new: float | None
+    unit: str
+
+
+class AdjustOut(BaseModel):
+    """What was accepted: the changes, when their ramp starts and ends (session time, as log.csv)."""
+
+    session_id: str
+    accepted: bool
+    request_id: int | None = Field(description="the change's number in this server's run (null: nothing to change)")
+    user: str
+    changes: list[AdjustChange] = Field(description="empty: the values asked for are the current ones")
+    settings: AdjustSettings = Field(description="the settings from now on")
+    ramp_start_s: float | None = Field(description="session time the ramp begins (the loop's own report)")
+    ramp_end_s: float | None = Field(description="session time the ramp is done")
+    check_s: float = Field(description="how long the feasibility check took [s]")
+    latency_s: float | None = Field(description="from the request's arrival to the loop computing the ramp's "
+                                                "first sample [s]")
+    reached_monotonic_s: float | None = Field(description="the instant (CLOCK_MONOTONIC) the loop reached the ramp")
+    detail: str
+
+
+class SessionEventsOut(BaseModel):
+    """A session's events.jsonl (docs/formats.md): adjustments, and what else is recorded there."""
+
+    session_id: str
+    events: list[dict[str, Any]]
+    skipped: list[str] = Field(description="lines not read (cut short by a crash, damaged), with why")
+
+
 class SessionOut(BaseModel):
     id: str
     status: Status
@@ -111,6 +186,10 @@ class SessionOut(BaseModel):
     metrics: dict[str, Any] | None = Field(default=None, description="tracking metrics, when done")
     timing: dict[str, Any] | None = Field(default=None, description="loop timing statistics")
     live: SessionLive | None = Field(default=None, description="latest state, while it runs")
+    settings: AdjustSettings | None = Field(default=None, description="the live-adjustable settings as they stand "
+                                                                      "(null: a session without them)")
+    adjustments: list[dict[str, Any]] | None = Field(default=None, description="the accepted adjustments so far "
+                                                                               "(events.jsonl, kind adjust)")
 
 
 class SessionList(BaseModel):

@@ -97,14 +97,15 @@ class FeasibilityReport:
         return self.problems[0].message if self.problems else "feasible"
 
 
-def _span_s(trajectory: Trajectory, duration_s: float) -> float:
-    """The stretch of reference to check: the session, or one period of it (it repeats)."""
-    return min(duration_s, trajectory.period_s)
+def _span_s(trajectory: Trajectory, duration_s: float, transient_s: float = 0.0) -> float:
+    """The stretch of reference to check: the session, or one period of it (it repeats) after
+    the ``transient_s`` that does not repeat (a live adjustment's ramp)."""
+    return min(duration_s, transient_s + trajectory.period_s)
 
 
-def _check_times(trajectory: Trajectory, duration_s: float, rate_hz: float) -> np.ndarray:
+def _check_times(trajectory: Trajectory, duration_s: float, rate_hz: float, transient_s: float = 0.0) -> np.ndarray:
     """The control instants to check (the controller runs only at these)."""
-    span = _span_s(trajectory, duration_s)
+    span = _span_s(trajectory, duration_s, transient_s)
     return np.arange(int(math.floor(span * rate_hz + 1e-9)) + 1) / rate_hz
 
 
@@ -153,9 +154,9 @@ def torque_capacity_margin(model: OrthosisModel, ref: RefArrays) -> tuple[np.nda
 
 
 def _reference_checks(trajectory: Trajectory, model: OrthosisModel, duration_s: float, rate_hz: float,
-                      report: FeasibilityReport) -> None:
+                      report: FeasibilityReport, transient_s: float = 0.0) -> None:
     """Checks 1 and 2 on the fine grid, chunk by chunk (bounded memory)."""
-    span = _span_s(trajectory, duration_s)
+    span = _span_s(trajectory, duration_s, transient_s)
     h = check_step_s(trajectory, model.params.simulator.plant_rate_hz, rate_hz)
     n = int(math.ceil(span / h - 1e-9)) + 1 if h > 0.0 else MAX_CHECK_SAMPLES + 1
     bounds = trajectory.derivative_bounds()
@@ -240,22 +241,27 @@ def check_trajectory(
     controller=None,
     seed: int = 0,
     nominal_run: bool = True,
+    transient_s: float = 0.0,
 ) -> FeasibilityReport:
     """Checks 1 and 2; with a controller also 3 and 4 (module doc). ``seed``: the session's.
+
+    ``transient_s``: the trajectory's first stretch does not repeat (the rest of a session from
+    a live adjustment on: its ramp, controller/control/adjust.py); checks 1-3 cover it and a whole
+    period after it, check 4 simulates it whole before the period its noise bound looks at.
 
     ``nominal_run=False`` leaves check 4 to the caller: only for a session that itself runs on the
     nominal simulator (no effects, this seed, started at the reference's first state), whose run
     is then check 4 over the whole session, every sample exactly (a safety stop in it is the
     refusal check 4 would give; see controller.analysis.validation)."""
     report = FeasibilityReport()
-    _reference_checks(trajectory, model, duration_s, rate_hz, report)
+    _reference_checks(trajectory, model, duration_s, rate_hz, report, transient_s)
     if report.problems or controller is None:
         return report
-    t = _check_times(trajectory, duration_s, rate_hz)
+    t = _check_times(trajectory, duration_s, rate_hz, transient_s)
     _ideal_dry_run(trajectory, controller, t, report)
     if report.problems or not nominal_run:
         return report
-    nominal_dry_run(trajectory, controller, model, duration_s, rate_hz, seed, report)
+    nominal_dry_run(trajectory, controller, model, duration_s, rate_hz, seed, report, transient_s)
     return report
 
 
@@ -334,8 +340,10 @@ def _envelope(excess: np.ndarray, k: int, m: int) -> tuple[np.ndarray, np.ndarra
 
 
 def nominal_dry_run(trajectory: Trajectory, controller, model: OrthosisModel, duration_s: float, rate_hz: float,
-                    seed: int = 0, report: FeasibilityReport | None = None) -> FeasibilityReport:
+                    seed: int = 0, report: FeasibilityReport | None = None,
+                    transient_s: float = 0.0) -> FeasibilityReport:
     """Check 4: the session on the nominal simulator, controller and safety layer in the loop.
+    ``transient_s``: a first stretch that does not repeat, simulated whole (within the settling time).
 
     Mirrors controller.runtime.session.run_session on a simulated device: start at the
     reference's first state with the regulators settled at the first command, then per control
@@ -351,7 +359,9 @@ def nominal_dry_run(trajectory: Trajectory, controller, model: OrthosisModel, du
     period = 1.0 / rate_hz
     n_total = int(math.floor(duration_s * rate_hz + 1e-9)) + 1
     m = max(1, int(round(trajectory.period_s * rate_hz)))  # samples per reference period
-    n_min = min(n_total, m + int(math.ceil(SETTLE_S * rate_hz)))
+    # A transient (a live adjustment's ramp) runs while the start-up one dies out: the period the
+    # noise bound looks at begins once both are over.
+    n_min = min(n_total, m + int(math.ceil(max(SETTLE_S, transient_s) * rate_hz)))
     n_cap = min(n_total, max(n_min, int(math.ceil(DRY_RUN_CAP_S * rate_hz))))
     plant = Plant(PlantModel.build(params), period, seed=seed)
     r0 = trajectory.sample(0.0)

@@ -4,7 +4,7 @@ Per period k (session time t = k / rate_hz):
 
     stop?  ->  soft stop? (begin the retreat)  ->  pace to t  ->  device.advance_to(t)
     ->  meas = device.read()  ->  supervision (stale, out of range, stuck, tracking error)
-    ->  ref = reference(t)  ->  out = controller.step(ref, meas)  ->  verdict = safety.filter(...)
+    ->  a live adjustment waiting? (take it)  ->  ref = reference(t)  ->  out = controller.step(ref, meas)  ->  verdict = safety.filter(...)
     ->  device.command(...)  ->  log row  ->  observer(sample)
 
 Phases (controller/runtime/phases.py): an optional **approach** to the trajectory's first state,
@@ -372,13 +372,16 @@ class ControlLoop:
         supervision: Supervision | None = None,
         rom_rad=None,
         preload: "Preload | None" = None,
+        adjust: Callable[[float], None] | None = None,
     ) -> None:
         """``trajectory``: a :class:`SessionReference` (phases) or a plain trajectory (run only).
         ``duration_s``: of the run phase. ``retreat``: retreat to rest after the run's end
         (a soft stop always retreats). ``rom_rad``: the range of motion the retreat keeps to.
         ``preload``: from vented regulators, the forces of the controller's commands ramp up
         over the session's first ``preload.duration_s`` (:class:`Preload`; the reference should
-        hold still meanwhile: an approach with that hold); None: no ramp."""
+        hold still meanwhile: an approach with that hold); None: no ramp. ``adjust(t)``: called
+        at the top of every period before the reference is sampled (live adjustments,
+        controller/runtime/adjust.py; it must not wait)."""
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         if not (math.isfinite(duration_s) and duration_s > 0):
@@ -401,6 +404,7 @@ class ControlLoop:
         self.supervision = supervision if supervision is not None else Supervision()
         self.rom_rad = rom_rad
         self.preload = preload
+        self.adjust = adjust
 
     def run(self) -> LoopResult:
         """Run the phases to the end (or a stop); the device is vented however it ends."""
@@ -439,6 +443,7 @@ class ControlLoop:
         t_sample = 0.0  # time of the last sample produced
         preload = self.preload
         preload_s = preload.duration_s if preload is not None else 0.0
+        adjust = self.adjust
         try:
             ctrl.reset()
             pacer.start()
@@ -471,6 +476,8 @@ class ControlLoop:
                 lateness = pacer.wait_until(t)
                 device.advance_to(t)
                 meas = supervisor.measurement(t, device.read())
+                if adjust is not None:
+                    adjust(t)
                 ref = reference.sample(t)
                 out = ctrl.step(ref, meas)
                 wanted = out.pressure_mpa

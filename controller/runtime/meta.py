@@ -113,6 +113,17 @@ class DeviceInfo(_Open):
     link: LinkInfo | None = None
 
 
+class AdjustmentsInfo(_Open):
+    """Live adjustments of a session (controller/control/adjust.py): the settings it began with
+    and ended with, and each change whose ramp began (session time; who asked: events.jsonl)."""
+
+    count: int = 0
+    ramp_s: float
+    initial: dict[str, Any]
+    final: dict[str, Any]
+    changes: list[dict[str, Any]] = []
+
+
 class SessionMeta(_Open):
     format: str = META_FORMAT
     session_id: str
@@ -143,6 +154,7 @@ class SessionMeta(_Open):
     scheduling: dict[str, Any] | None = None  # real-time scheduling asked for, granted or why not
     metrics: MetricsInfo | None = None
     extra_metrics: dict[str, Any] | None = None
+    adjustments: AdjustmentsInfo | None = None  # sessions that take live adjustments (the server's)
 
     def to_json_dict(self) -> dict:
         """What meta.json holds: the format tag first, then the keys set (non-finite numbers as null)."""

@@ -369,6 +369,7 @@ def run_session(
     params: OrthosisParams | None = None,
     overwrite: bool = False,
     prepared: Prepared | None = None,
+    adjust=None,
 ) -> SessionResult:
     """Prepare, run and log one session; returns when it has ended (vented) and its files are
     written: ``<out_dir>/<session_id>/log.csv`` and ``meta.json``.
@@ -380,6 +381,9 @@ def run_session(
     with ``is_set()``). ``observer(sample)``: every sample (with its phase), must not block.
     A session folder that already holds a log is refused unless ``overwrite``: nothing is lost.
     ``prepared``: this config already prepared (:func:`prepare`: built and checked), not redone.
+    ``adjust``: live adjustments (controller/runtime/adjust.py: a LoopAdjuster or ScriptedAdjuster):
+    the run phase's reference becomes an AdjustableTrajectory, the controller's base force and
+    guidance follow it, and meta.json gets ``adjustments`` (docs/runtime.md).
     """
     prep = prepared if prepared is not None else prepare(config, params)
     rate, traj = prep.rate_hz, prep.trajectory
@@ -433,8 +437,16 @@ def run_session(
             device.vent()
             device.close()
             raise SessionError(str(error)) from None
-    reference = SessionReference(traj, approach)
+    adjustable = None
+    if adjust is not None:
+        from controller.control.adjust import AdjustableTrajectory, AdjustedController, guidance_of
+
+        adjustable = AdjustableTrajectory(traj, prep.controller.base_force_n, guidance_of(prep.controller) is not None)
+    reference = SessionReference(adjustable or traj, approach)
     controller = prep.controller_for(reference) if approach is not None or config.lag_compensation else prep.controller
+    if adjustable is not None:
+        controller = AdjustedController(controller, adjustable, shift_s=-reference.approach_s)
+        adjust.bind(adjustable, reference, config.duration_s)
     meta = SessionMeta(
         session_id=session_id,
         software={"name": "airgait", "version": __version__},
@@ -458,6 +470,7 @@ def run_session(
         feasibility={"worst_capacity_margin": prep.feasibility.worst_capacity_margin},
         plan={"rest_wait_s": round(rest_wait, 3), "approach_s": reference.approach_s, "preload_s": preload_s,
               "retreat": config.retreat, "retreat_s": config.retreat_s},
+        **({"adjustments": adjustable.summary(reference.approach_s)} if adjustable is not None else {}),
     )
     write_meta(folder / "meta.json", meta.to_json_dict())
     log = LogWriter(folder / "log.csv", threaded=bool(getattr(device, "realtime", False)), phase=True)
@@ -474,7 +487,8 @@ def run_session(
     loop = ControlLoop(device, controller, reference, SafetyLayer(prep.params), rate, config.duration_s,
                        log=log, observer=observe, stop=stop, soft_stop=soft_stop, retreat=config.retreat,
                        retreat_s=config.retreat_s, supervision=supervision, rom_rad=prep.params.joints.rom_rad,
-                       preload=Preload.from_params(preload_s, prep.params) if preload_s > 0.0 else None)
+                       preload=Preload.from_params(preload_s, prep.params) if preload_s > 0.0 else None,
+                       adjust=adjust)
     realtime = bool(getattr(device, "realtime", False))
     scheduling, restore = realtime_scheduling(config.realtime_priority if realtime else None)
     try:
@@ -491,7 +505,15 @@ def run_session(
         before = f"; the run itself ended {result.ended}" + (f": {result.reason}" if result.reason else "")
         result = dataclasses.replace(result, ended="failed", reason=log_failure + before)
     metrics, extra = recorder.results()
+    adjusted = {}
+    if adjustable is not None:
+        adjusted["adjustments"] = adjustable.summary(reference.approach_s, until_s=result.duration_s)
+        if adjusted["adjustments"]["count"] and "time_to_reach_s" in extra and any(
+                "period_s" in c["fields"] for c in adjusted["adjustments"]["changes"]):
+            # Its transitions were timed at the set speed: they moved with the speed.
+            extra.pop("time_to_reach_s")
     updates = dict(
+        **adjusted,
         end_time=_dt.datetime.now(_dt.timezone.utc).isoformat(),
         ended=result.ended,
         reason=result.reason,

@@ -12,7 +12,9 @@ one session at a time. They talk through:
 * shared memory, for everything fast and never blocking either side: the stop flags (emergency,
   soft) the loop reads every period, and the latest live state (a seqlock record the loop
   overwrites every period and the server reads whenever it likes: a reader always gets the
-  newest whole record, never a torn or an older one).
+  newest whole record, never a torn or an older one); and the live adjustments' request and
+  answer records (controller/runtime/adjust.py: the loop looks at the request's sequence number
+  every period and answers with the session time its ramp begins).
 
 The worker must not outlive its server: idle, it exits when the pipe closes; in a session, the
 stop check it makes every period also notices that its parent is gone (``os.getppid`` changes),
@@ -275,7 +277,7 @@ def _write_link(values: list, summary: dict | None) -> None:
 
 
 def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_vent, device_options=None,
-                on_device: Callable | None = None):
+                on_device: Callable | None = None, adjust=None):
     """The one call into the runtime's session API.
 
     The simulator stands in for the rig in real time and starts where a rig would: hanging at
@@ -306,7 +308,7 @@ def _start_loop(config, out_dir: Path, params, stop: _StopWatch, observer, on_ve
     if on_device is not None:
         on_device(probe)
     return run_session(config, out_dir, stop=stop, soft_stop=stop.soft, observer=observer, prepared=prep,
-                       device=probe)
+                       device=probe, adjust=adjust)
 
 
 def _final_link(values: list, device, hardware: bool) -> None:
@@ -339,7 +341,7 @@ def lateness_stats(lateness_s, period_s: float) -> dict:
             "longest_overrun_streak": longest}
 
 
-def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
+def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int, adjust_channel=None) -> None:
     from controller.model.params import params_from_dict
     from controller.runtime.logs import write_meta
     from controller.runtime.session import SessionConfig, SessionError
@@ -419,8 +421,14 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
     gc.freeze()
     gc.disable()
     try:
+        adjuster = None
+        if adjust_channel is not None:
+            from controller.runtime.adjust import LoopAdjuster
+
+            adjuster = LoopAdjuster(adjust_channel, session_no)
         result = _start_loop(config, Path(job["out_dir"]), params, stop, observer, on_vent,
-                             job.get("device_options"), on_device=lambda d: device_box.__setitem__(0, d))
+                             job.get("device_options"), on_device=lambda d: device_box.__setitem__(0, d),
+                             adjust=adjuster)
     except SessionError as error:
         gc.enable()
         _final_link(values, device_box[0], hardware)
@@ -466,14 +474,17 @@ def _run_one(job: dict, conn, live: LiveState, flags, parent_pid: int) -> None:
                                             "stop_seen_monotonic_s": stop.seen_monotonic_s}))
 
 
-def worker_main(conn, live_raw, flags, parent_pid: int) -> None:
-    """The loop process's main: one session at a time, until the pipe closes or the server dies."""
+def worker_main(conn, live_raw, flags, parent_pid: int, adjust_raw=None) -> None:
+    """The loop process's main: one session at a time, until the pipe closes or the server dies.
+    ``adjust_raw``: the live adjustments' shared buffer (controller/runtime/adjust.py), if any."""
     # The heavy imports once, before any session (and before the heap is frozen for the GC).
     import controller.runtime.session  # noqa: F401
+    from controller.runtime.adjust import AdjustChannel
 
     _lock_memory()
 
     live = LiveState(live_raw)
+    channel = AdjustChannel(adjust_raw) if adjust_raw is not None else None
     while True:
         try:
             if not conn.poll(0.25):
@@ -486,7 +497,7 @@ def worker_main(conn, live_raw, flags, parent_pid: int) -> None:
         if message[0] == "quit":
             break
         if message[0] == "start":
-            _run_one(message[1], conn, live, flags, parent_pid)
+            _run_one(message[1], conn, live, flags, parent_pid, channel)
             if os.getppid() != parent_pid:
                 break
 
@@ -499,6 +510,10 @@ class LoopProcess:
         self.live_raw = self._ctx.RawArray("b", _SIZE)
         self.flags = self._ctx.RawArray("b", 2)
         self.live = LiveState(self.live_raw)
+        from controller.runtime.adjust import BUFFER_BYTES, AdjustChannel
+
+        self.adjust_raw = self._ctx.RawArray("b", BUFFER_BYTES)
+        self.adjust = AdjustChannel(self.adjust_raw)  # the server's side of live adjustments
         self._on_message = on_message
         self._send_lock = threading.Lock()
         self.process = None
@@ -512,7 +527,8 @@ class LoopProcess:
         if self.alive:
             return
         parent, child = self._ctx.Pipe()
-        self.process = self._ctx.Process(target=worker_main, args=(child, self.live_raw, self.flags, os.getpid()),
+        self.process = self._ctx.Process(target=worker_main, args=(child, self.live_raw, self.flags, os.getpid(),
+                                                                   self.adjust_raw),
                                          name="airgait-loop", daemon=True)
         self.process.start()
         child.close()
