@@ -320,7 +320,14 @@ class SessionManager:
                                    rate)
 
         first = controller_for(trajectory)
-        return {"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
+        orthosis = None  # the orthosis's own range, when the patient's is narrower (a refusal says which)
+        if patient is not None:
+            own, _ = self.base_params(PatientSettings.model_validate(patient["settings"]))
+            if own.joints.rom_rad != params.joints.rom_rad:
+                from controller.model.orthosis import OrthosisModel
+
+                orthosis = OrthosisModel.from_params(own)
+        return {"orthosis_model": orthosis,"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
                 "guidance": guidance_of(first), "controller_for": controller_for, "model": model, "rate_hz": rate,
                 "duration_s": config.duration_s, "seed": config.seed, "controller": config.controller,
                 "patient": patient, "params": params, "checks_s": [], "first_check_s": check_s, "approach_s": None,
@@ -389,7 +396,8 @@ class SessionManager:
                 t0 = time.monotonic()
                 try:
                     candidate = check_adjustment(adjustable, new, start, ctx["model"], ctx["duration_s"],
-                                                 ctx["rate_hz"], ctx["controller_for"], ctx["seed"], ctx["controller"])
+                                                 ctx["rate_hz"], ctx["controller_for"], ctx["seed"], ctx["controller"],
+                                                 ctx["orthosis_model"])
                 except AdjustmentRefused as error:
                     raise self._refusal(error, ctx) from None
                 check_s = time.monotonic() - t0
@@ -443,11 +451,12 @@ class SessionManager:
         field = error.field or "body"
         message = error.message
         patient = ctx["patient"]
-        if patient is not None and error.limit == "range_of_motion" and error.joint in JOINT_NAMES:
-            narrowed = (patient.get("settings") or {}).get(f"{error.joint}_rom_rad")
-            if narrowed is not None:
-                message += (f" (the range of motion of patient {patient['id']}, {narrowed[0]:.3f} to "
-                            f"{narrowed[1]:.3f} rad, narrower than the orthosis's)")
+        if error.beyond == "orthosis":
+            message += " (beyond the orthosis's own range of motion)"
+        elif error.beyond == "narrower" and error.joint in JOINT_NAMES:
+            narrowed = (patient.get("settings") or {}).get(f"{error.joint}_rom_rad") or ("?", "?")
+            message += (f" (the range of motion of patient {patient['id']}, {narrowed[0]:.3f} to "
+                        f"{narrowed[1]:.3f} rad, narrower than the orthosis's)")
         kind = "value_error" if error.limit in ("value", "no_guidance") else "feasibility"
         return ApiError(422, f"{field}: {message}", field, kind)
 

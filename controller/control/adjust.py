@@ -84,9 +84,11 @@ class AdjustmentRefused(ValueError):
     limit: ``range_of_motion``, ``muscle_capacity``, ``too_fast``, ``controller_saturation``,
     ``nominal_run``)."""
 
-    def __init__(self, field: str | None, message: str, limit: str = "value", joint: str | None = None) -> None:
+    def __init__(self, field: str | None, message: str, limit: str = "value", joint: str | None = None,
+                 beyond: str | None = None) -> None:
         super().__init__(f"{field}: {message}" if field else message)
         self.field, self.message, self.limit, self.joint = field, message, limit, joint
+        self.beyond = beyond  # a range-of-motion refusal with a narrower range given: "orthosis" or "narrower"
 
 
 @dataclass(frozen=True)
@@ -360,7 +362,13 @@ class AdjustableTrajectory(Trajectory):
             e = q - m
             out.append((m + a * e, da * e + a * qd * s, dda * e + 2.0 * da * qd * s + a * (qdd * s * s + qd * ds)))
         (p1, v1, a1), (p2, v2, a2) = out
-        return RefArrays(t, p1, p2, v1, v2, a1, a2)
+        columns = [p1, p2, v1, v2, a1, a2]
+        before = t < self._starts[0]
+        if np.any(before):  # the trajectory itself there, sample for sample (as sample() gives)
+            plain = self.base.sample_array(t[before])
+            for column, value in zip(columns, plain[1:]):
+                column[before] = value
+        return RefArrays(t, *columns)
 
     # ------------------------------------------------------------------ bounds
     def _bounds_from(self, first: int, start_values: tuple[float, ...]) -> DerivativeBounds | None:
@@ -565,6 +573,7 @@ def check_adjustment(
     controller_for: Callable[[Trajectory], Controller],
     seed: int = 0,
     controller_name: str = "session's",
+    orthosis_model=None,
 ) -> AdjustableTrajectory:
     """Check a change that would ramp in from ``start_s`` (run-phase time) as a new session is
     checked (controller.control.feasibility.check_trajectory: range of motion, muscle capacity,
@@ -572,7 +581,9 @@ def check_adjustment(
     run (``duration_s`` is the run's whole length) under the new settings, the ramp included,
     starting from the reference's state at ``start_s``. ``controller_for(trajectory)`` builds the
     session's controller (as set, before any change) on a trajectory; ``model`` carries the
-    session's range of motion (a patient's narrower one included).
+    session's range of motion (a patient's narrower one included); ``orthosis_model``, when that
+    range is narrower than the orthosis's, its own: a range-of-motion refusal then says which
+    range the change leaves (``beyond``), with that range's limit in the message.
 
     Returns a copy of ``adjustable`` with the change scheduled; raises AdjustmentRefused (the
     field, the reason; ``adjustable`` unchanged) otherwise."""
@@ -592,8 +603,14 @@ def check_adjustment(
     report = check_trajectory(window, model, left, rate_hz, controller, seed, transient_s=window.transient_s)
     if not report.ok:
         problem = report.problems[0]
+        beyond = None
+        if problem.limit == "range_of_motion" and orthosis_model is not None:
+            own = check_trajectory(window, orthosis_model, left, rate_hz, transient_s=window.transient_s)
+            beyond = "orthosis" if own.problems and own.problems[0].limit == "range_of_motion" else "narrower"
+            if beyond == "orthosis":
+                problem = own.problems[0]
         field = refusal_field(problem.limit, problem.joint, changed)
         raise AdjustmentRefused(field, f"the orthosis cannot follow the session with this change: "
-                                f"{report.first_message()} (times from the change's start)", problem.limit,
-                                problem.joint)
+                                f"{problem.message} (times from the change's start)", problem.limit,
+                                problem.joint, beyond)
     return candidate
