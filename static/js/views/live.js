@@ -7,6 +7,7 @@ import { MEAS, MUSCLE_COLOURS, MUSCLE_DASH, REF, timePlot } from "../plots.js";
 import { remainingS } from "../stopbar.js";
 import { fmt } from "../units.js";
 import { viewerFrame } from "../viewer.js";
+import { mountAdjust } from "../adjust.js";
 
 const WINDOW_S = 10;          // seconds shown (500 samples per series at the stream's 50 Hz)
 const RMS_WINDOW_S = 5;       // tracking error: running RMS over the last 5 s
@@ -82,6 +83,7 @@ export async function mount(root, ctx) {
   root.append(el("h1", { text: "Live session" }), status,
     el("div", { class: "badges", role: "group", "aria-label": "Session health" }, badges.stream, badges.tracking, badges.loop, badges.link),
     el("div", { class: "live-grid" }, el("div", { class: "live-plots" }, hipBox, kneeBox, pBox), viewerBox), toSetup);
+  const offAdjust = mountAdjust(root, ctx); // the live adjustment controls (adjust.js)
 
   // The bounded window: plain arrays, trimmed from the front.
   const buf = { t: [], hipRef: [], hip: [], kneeRef: [], knee: [], p: [[], [], [], [], [], []] };
@@ -215,6 +217,7 @@ export async function mount(root, ctx) {
   window.addEventListener("resize", resize);
 
   return () => {
+    offAdjust();
     off();
     cancelAnimationFrame(raf);
     window.removeEventListener("resize", resize);
