@@ -373,6 +373,7 @@ class SessionManager:
             changed = old.changed(new)
             start = check_s = None
             answer: dict | None = None
+            tries = 0
             # The check's duration ahead: the latest adjustments' (the median of three), else the
             # session's own check at its start.
             recent = sorted(ctx["checks_s"][-3:] or [ctx["first_check_s"]])
@@ -393,6 +394,7 @@ class SessionManager:
                     raise ApiError(409, f"session {session_id} has no plan in its meta.json yet; try again", None,
                                    "not_running")
                 start = rec["time_s"] - approach_s + lead
+                tries += 1
                 t0 = time.monotonic()
                 try:
                     candidate = check_adjustment(adjustable, new, start, ctx["model"], ctx["duration_s"],
@@ -422,7 +424,7 @@ class SessionManager:
             if not changed:
                 return {"session_id": session_id, "accepted": True, "request_id": None, "user": user, "changes": [],
                         "settings": self.settings_out(ctx), "ramp_start_s": None, "ramp_end_s": None,
-                        "check_s": check_s, "latency_s": None, "reached_monotonic_s": None,
+                        "check_s": check_s, "tries": tries, "latency_s": None, "reached_monotonic_s": None,
                         "detail": "nothing to change: the values asked for are the current ones"}
             ctx["adjustable"] = candidate
             begin = answer["session_start_s"]
@@ -440,7 +442,7 @@ class SessionManager:
                 detail += f"; {problem}"
             return {"session_id": session_id, "accepted": True, "request_id": request_id, "user": user,
                     "changes": changes, "settings": self.settings_out(ctx), "ramp_start_s": begin,
-                    "ramp_end_s": begin + RAMP_S, "check_s": check_s,
+                    "ramp_end_s": begin + RAMP_S, "check_s": check_s, "tries": tries,
                     "latency_s": (reached - arrived) if reached is not None else None,
                     "reached_monotonic_s": reached, "detail": detail}
 

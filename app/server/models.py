@@ -157,7 +157,9 @@ class AdjustOut(BaseModel):
     settings: AdjustSettings = Field(description="the settings from now on")
     ramp_start_s: float | None = Field(description="session time the ramp begins (the loop's own report)")
     ramp_end_s: float | None = Field(description="session time the ramp is done")
-    check_s: float = Field(description="how long the feasibility check took [s]")
+    check_s: float = Field(description="how long the feasibility check took [s] (the last, when it was tried again)")
+    tries: int = Field(description="checks made: 1, or more when a check outlasted the lead the loop was given "
+                                   "(the loop's reference had passed the ramp's start: checked again further ahead)")
     latency_s: float | None = Field(description="from the request's arrival to the loop computing the ramp's "
                                                 "first sample [s]")
     reached_monotonic_s: float | None = Field(description="the instant (CLOCK_MONOTONIC) the loop reached the ramp")

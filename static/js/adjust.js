@@ -153,3 +153,81 @@ export function mountAdjust(root, ctx) {
 
   return () => { clearInterval(timer); panel.remove(); };
 }
+
+// ------------------------------------------------------------------ the session page
+// A finished (or running) session's adjustments on its time axis: per change (one request may
+// change several settings) a shaded band over its ramp with a line at its start and a label, on
+// each of the given uPlot time plots; and a table of them (time, setting, old → new, who).
+const BY_NAME = Object.fromEntries(CONTROLS.map((c) => [c.name, c]));
+
+function valueText(name, value) {
+  const c = BY_NAME[name];
+  if (!c || value === null || value === undefined) return String(value);
+  return String(Number((value * c.scale).toFixed(c.digits)));
+}
+
+function changeText(e) {
+  const c = BY_NAME[e.field];
+  const label = c ? c.label.toLowerCase() : e.field;
+  return `${label} ${valueText(e.field, e.old)} → ${valueText(e.field, e.new)}${c ? ` ${c.unit.split(" ")[0]}` : ""}`;
+}
+
+function groups(events) {
+  const out = [];
+  for (const e of (events || []).filter((x) => x.kind === "adjust")) {
+    const last = out[out.length - 1];
+    if (last && last.request_id === e.request_id && last.time_s === e.time_s) last.items.push(e);
+    else out.push({ request_id: e.request_id, time_s: e.time_s, end_s: e.ramp_end_s ?? e.time_s, items: [e] });
+  }
+  return out;
+}
+
+export function markAdjustments(plots, events) {
+  const marks = groups(events);
+  if (!marks.length) return 0;
+  for (const u of plots.filter(Boolean)) {
+    u.hooks.draw = u.hooks.draw || [];
+    u.hooks.draw.push((p) => {
+      const g = p.ctx;
+      const { left, top, width, height } = p.bbox;
+      g.save();
+      g.beginPath();
+      g.rect(left, top, width, height);
+      g.clip();
+      const px = devicePixelRatio || 1;
+      g.font = `${Math.round(11 * px)}px sans-serif`;
+      g.textAlign = "left";
+      g.textBaseline = "top";
+      marks.forEach((m, k) => {
+        const x0 = p.valToPos(m.time_s, "x", true), x1 = p.valToPos(m.end_s, "x", true);
+        g.fillStyle = "rgba(255, 160, 0, 0.18)";
+        g.fillRect(x0, top, Math.max(1, x1 - x0), height);
+        g.strokeStyle = "#e65100";
+        g.setLineDash([4, 3]);
+        g.beginPath();
+        g.moveTo(x0, top);
+        g.lineTo(x0, top + height);
+        g.stroke();
+        g.fillStyle = "#bf360c";
+        g.fillText(m.items.map(changeText).join(", "), x0 + 3 * px, top + (2 + 14 * (k % 3)) * px);  // staggered
+      });
+      g.restore();
+    });
+    u.redraw(false, false);
+  }
+  return marks.length;
+}
+
+export function adjustmentsTable(events) {
+  const rows = (events || []).filter((e) => e.kind === "adjust");
+  const table = el("table", { class: "kv", id: "session-adjustments" }, el("caption", { text: rows.length
+    ? "Live adjustments (shaded on the figures over their ramps)" : "Live adjustments: none" }));
+  if (!rows.length) return table;
+  const head = el("tr", {}, ...["Time [s]", "Setting", "Old → new", "Ramp done [s]", "By"].map((t) => el("th", { scope: "col", text: t })));
+  const body = el("tbody", {}, ...rows.map((e) => el("tr", {},
+    el("td", { text: fmt(e.time_s, 2) }), el("td", { text: BY_NAME[e.field] ? `${BY_NAME[e.field].label} [${BY_NAME[e.field].unit}]` : e.field }),
+    el("td", { text: `${valueText(e.field, e.old)} → ${valueText(e.field, e.new)}` }),
+    el("td", { text: fmt(e.ramp_end_s, 2) }), el("td", { text: e.user || "–" }))));
+  table.append(el("thead", {}, head), body);
+  return table;
+}

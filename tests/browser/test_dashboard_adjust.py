@@ -73,3 +73,15 @@ def test_the_live_controls_adjust_the_session_and_say_why_not(signed_in, dashboa
     assert page.evaluate("document.querySelector('#adjust-hip_amplitude_fraction-plus').disabled")
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.locator("#live-adjust").screenshot(path=str(ARTIFACTS / "live-adjust.png"))  # the panel, its words
+    # The session page shows them on its time axis and in a table.
+    page.evaluate(f"location.hash = '#/sessions/{sid}'")
+    page.wait_for_function("document.querySelector('.view-box > *') && "
+                           "document.querySelector('[data-figures]').dataset.figures !== 'loading'", timeout=30000)
+    assert page.evaluate("document.querySelector('[data-figures]').dataset.figures") == "ready"
+    assert page.evaluate("window.airgait.adjustmentMarks") == 2
+    cells = page.evaluate("[...document.querySelectorAll('#session-adjustments tbody tr')].map("
+                          "(r) => [...r.cells].map((c) => c.textContent))")
+    assert [c[1:3] + c[4:] for c in cells] == [["Hip amplitude [% of the set amplitude]", "100 → 95", "token"],
+                                                ["Speed: cycle period [s per cycle]", "2 → 2.5", "token"]]
+    page.locator("#session-figures").screenshot(path=str(ARTIFACTS / "session-adjustments.png"))
+    assert page.js_errors == []

@@ -7,6 +7,7 @@ import { parseLog } from "../csv.js";
 import { angleFigures, ankleFigure, linkStyles, pressureFigure, register, unregister } from "../figures.js";
 import { viewerFrame } from "../viewer.js";
 import { diagnosisPanel } from "../diagnosis.js";
+import { adjustmentsTable, markAdjustments } from "../adjust.js";
 import { FINISHED, controllerText, downloads, h, romDeg, romText, statusBadge, trajectoryText, when } from "./history.js";
 
 // A log larger than this is not parsed in the page (about 250 bytes a row): download it instead.
@@ -111,7 +112,7 @@ export async function mount(el, ctx, params) {
     " ", downloads(session.links, id),
     session.patient_id ? h("span", {}, " · ", h("a", { href: `#/patients/${session.patient_id}/progress`, text: `Progress of ${session.patient_id}` })) : null,
     " · ", h("a", { href: "#/history", text: "History" })].filter((c) => c !== null));
-  tables.append(settingsTable(summary, session), metricsTable(summary));
+  tables.append(settingsTable(summary, session), metricsTable(summary), adjustmentsTable(session.adjustments));
   if (summary.problem) tables.append(h("p", { class: "note", id: "summary-problem", text: summary.problem }));
   const diagnosis = diagnosisPanel(ctx, session);
   tables.insertAdjacentElement("afterend", diagnosis);
@@ -133,7 +134,9 @@ export async function mount(el, ctx, params) {
     register(ctx, "session_knee", angles.plots.knee);
     const muscles = (ctx.orthosis && ctx.orthosis.muscles) || ["hip_flexor", "hip_extensor", "knee_flexor",
       "knee_extensor", "bi_flexor", "bi_extensor"];
-    register(ctx, "session_pressure", pressureFigure(figs, log, muscles).plot);
+    const pressures = pressureFigure(figs, log, muscles).plot;
+    register(ctx, "session_pressure", pressures);
+    ctx.adjustmentMarks = markAdjustments([angles.plots.hip, angles.plots.knee, pressures], session.adjustments);
     ctx.sessionFigures = { id, rows: log.rows, drawnRows: angles.rows.length, timeSpanS: [log.columns.time_s[0], log.columns.time_s[log.rows - 1]] };
     try {
       const ankle = await ctx.api.get(`/api/sessions/${id}/ankle?max_points=3000`);
