@@ -192,3 +192,25 @@ def test_a_ramp_is_the_minimum_jerk_path_the_approach_plans():
     a.schedule(0.0, SET.replace(hip_amplitude_fraction=0.6))
     for x in np.linspace(0.0, RAMP_S, 9).tolist():
         assert a._channels(x)[0][0] == pytest.approx(q.at(x)[0], abs=1e-12)
+
+
+def test_a_withdrawn_request_the_loop_had_not_read_is_never_taken():
+    loop = _Loop()
+    loop.channel.send(3, 1, 2.5, FIRST)
+    # The server gave up waiting (the loop did not run meanwhile): nothing was taken.
+    assert loop.channel.withdraw(3, 1, 2, timeout_s=0.0) is None
+    loop.adjuster(3.0)
+    assert loop.channel.answer(2)["status"] == "not_running" and loop.adjustable.changes == []
+    assert loop.channel.withdraw(3, 1, 3, timeout_s=0.0) is None
+
+
+def test_a_withdrawal_tells_the_server_what_the_loop_took_before_it():
+    loop = _Loop()
+    loop.channel.send(3, 4, 2.5, FIRST)
+    loop.adjuster(3.0)  # the loop took it, but the server had stopped waiting
+    taken = loop.channel.withdraw(3, 4, 5, timeout_s=0.0)
+    assert taken["status"] == "scheduled" and taken["session_start_s"] == pytest.approx(3.5)
+    loop.adjuster(3.005)  # the withdrawal: not_running, and it says request 4 was scheduled
+    after = loop.channel.answer(5)
+    assert after["status"] == "not_running" and after["last_scheduled_id"] == 4
+    assert len(loop.adjustable.changes) == 1

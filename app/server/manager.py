@@ -327,8 +327,9 @@ class SessionManager:
                 from controller.model.orthosis import OrthosisModel
 
                 orthosis = OrthosisModel.from_params(own)
-        return {"orthosis_model": orthosis,"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
-                "guidance": guidance_of(first), "controller_for": controller_for, "model": model, "rate_hz": rate,
+        adjustable = AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None)
+        return {"adjustable": adjustable, "orthosis_model": orthosis, "guidance": guidance_of(first),
+                "controller_for": controller_for, "model": model, "rate_hz": rate,
                 "duration_s": config.duration_s, "seed": config.seed, "controller": config.controller,
                 "patient": patient, "params": params, "checks_s": [], "first_check_s": check_s, "approach_s": None,
                 "events": []}
@@ -408,8 +409,14 @@ class SessionManager:
                     break
                 self._request_no += 1
                 request_id = self._request_no
-                self.loop.adjust.send(cur["session_no"], request_id, start, new)
-                answer = self.loop.adjust.wait_answer(request_id, timeout_s=lead + 1.0, reached=True)
+                channel = self.loop.adjust
+                channel.send(cur["session_no"], request_id, start, new)
+                answer = channel.wait_answer(request_id, timeout_s=lead + 1.0, reached=True)
+                if answer is None:  # no answer in time: withdraw it, and learn whether the loop took it before
+                    self._request_no += 1
+                    answer = channel.withdraw(cur["session_no"], request_id, self._request_no)
+                    if answer is not None and answer.get("session_start_s") is None:
+                        answer = dict(answer, session_start_s=start + approach_s, reached_monotonic_s=None)
                 status = answer["status"] if answer is not None else None
                 if status == "scheduled":
                     break

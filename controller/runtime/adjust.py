@@ -11,8 +11,10 @@ is at or after this period), and answered ``scheduled`` with the session time of
 start, else ``late`` (the reference already went past it: nothing changes, the server checks
 again for a later start) or ``not_running`` (not in the run phase). When the first period at or
 after the start runs, the answer gains the monotonic instant the loop reached the ramp (the
-latency the server reports). :class:`ScriptedAdjuster` feeds changes at given session times
-instead (batch runs and tests).
+latency the server reports). Every answer also carries the last request the loop scheduled in
+the session, so a server that gave up waiting (and withdrew its request by writing
+:meth:`AdjustChannel.withdraw` over it) learns whether the loop took it before that.
+:class:`ScriptedAdjuster` feeds changes at given session times instead (batch runs and tests).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from controller.control.adjust import AdjustableTrajectory, Settings
 REQUEST_FIELDS: tuple[str, ...] = ("seq", "session_no", "request_id", "start_s", "hip_amplitude_fraction",
                                    "knee_amplitude_fraction", "period_s", "base_force_n", "guidance_fraction")
 ANSWER_FIELDS: tuple[str, ...] = ("seq", "session_no", "request_id", "status_code", "start_s", "session_start_s",
-                                  "taken_monotonic_s", "reached_monotonic_s")
+                                  "taken_monotonic_s", "reached_monotonic_s", "last_scheduled_id")
 ANSWER_STATUS: tuple[str, ...] = ("none", "scheduled", "late", "not_running")
 _REQUEST_BYTES = 8 * len(REQUEST_FIELDS)
 BUFFER_BYTES = _REQUEST_BYTES + 8 * len(ANSWER_FIELDS)
@@ -89,6 +91,26 @@ class AdjustChannel:
                            hip_amplitude_fraction=settings.hip_amplitude_fraction,
                            knee_amplitude_fraction=settings.knee_amplitude_fraction, period_s=settings.period_s,
                            base_force_n=settings.base_force_n, guidance_fraction=math.nan if g is None else g)
+
+    def withdraw(self, session_no: int, request_id: int, withdrawal_id: int, timeout_s: float = 0.5) -> dict | None:
+        """Give up on ``request_id``: overwrite it with a request the loop answers ``not_running`` (a
+        ramp start before the run), so that a request the loop has not read yet is never taken.
+        Returns None when the loop did not take ``request_id`` (or did not answer within
+        ``timeout_s``: it is not reading at all), else its answer (status ``scheduled``; the ramp's
+        start as the loop reported it, or from the withdrawal's answer)."""
+        self.request.write(session_no=session_no, request_id=withdrawal_id, start_s=-1.0,
+                           hip_amplitude_fraction=1.0, knee_amplitude_fraction=1.0, period_s=1.0, base_force_n=0.0)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            taken = self.answer(request_id)
+            if taken is not None:
+                return taken if taken["status"] == "scheduled" else None
+            after = self.answer(withdrawal_id)
+            if after is not None:
+                return dict(after, status="scheduled") if after["last_scheduled_id"] == request_id else None
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.001)
 
     def answer(self, request_id: int) -> dict | None:
         """The loop's answer to ``request_id`` (status, the ramp's start in session time, the
@@ -154,6 +176,7 @@ class LoopAdjuster(_Adjuster):
         self.session_no = float(session_no)
         self._seen = channel.request.peek()  # a request from before this session is not ours
         self._pending: tuple[float, dict] | None = None  # (ramp start, session time; the answer) until reached
+        self._last_scheduled = math.nan
 
     def __call__(self, t: float) -> None:
         pending = self._pending
@@ -168,7 +191,8 @@ class LoopAdjuster(_Adjuster):
             return
         self._seen = rec["seq"]
         taken = time.monotonic()
-        answer = {"session_no": rec["session_no"], "request_id": rec["request_id"], "taken_monotonic_s": taken}
+        answer = {"session_no": rec["session_no"], "request_id": rec["request_id"], "taken_monotonic_s": taken,
+                  "last_scheduled_id": self._last_scheduled}
         if rec["session_no"] != self.session_no:
             self.channel.reply(**answer, status_code=ANSWER_STATUS.index("not_running"))
             return
@@ -181,6 +205,7 @@ class LoopAdjuster(_Adjuster):
             status = "not_running"
         answer.update(status_code=ANSWER_STATUS.index(status), start_s=rec["start_s"])
         if status == "scheduled":
+            self._last_scheduled = answer["last_scheduled_id"] = rec["request_id"]
             answer["session_start_s"] = rec["start_s"] + self.reference.approach_s
             if t >= answer["session_start_s"] - 1e-9:
                 answer["reached_monotonic_s"] = taken
