@@ -49,11 +49,13 @@ def main() -> int:
     parser.add_argument("--controller", choices=("paper", "allocation", "feedback"), default="paper")
     parser.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default="sine")
     parser.add_argument("--pollers", type=int, default=0)
+    parser.add_argument("--no-viewer", action="store_true", help="serve without the 3D view (its thread shares the "
+                                                               "server's interpreter with the check)")
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
     load_before = os.getloadavg()
-    e2e, checks, rest, ramps, failures, tries = [], [], [], [], [], []
-    with tempfile.TemporaryDirectory() as folder, ServerProcess(Path(folder) / "sessions") as server, \
+    e2e, checks, rest, ramps, failures, tries, before = [], [], [], [], [], [], []
+    with tempfile.TemporaryDirectory() as folder, ServerProcess(Path(folder) / "sessions", extra_args=("--no-viewer",) if args.no_viewer else ()) as server, \
             httpx.Client(base_url=server.base, headers=server.headers, timeout=20.0) as client:
         duration = 1.2 * args.changes + 4.0
         r = client.post("/api/sessions", json={"trajectory": TRAJECTORIES[args.trajectory], "duration_s": duration,
@@ -82,6 +84,7 @@ def main() -> int:
                     rest.append(out["reached_monotonic_s"] - t_send - out["check_s"])
                     ramps.append(out["ramp_end_s"] - out["ramp_start_s"])
                     tries.append(out["tries"])
+                    before.append(out["reached_monotonic_s"] - t_send - out["latency_s"])
                 time.sleep(max(0.0, t_send + 1.2 - time.monotonic()))
         finally:
             stats = load.finish() if load is not None else None
@@ -91,11 +94,12 @@ def main() -> int:
     load_after = os.getloadavg()
     lateness = meta.get("lateness") or {}
     print(f"{args.changes} adjustments of a {args.trajectory} session, {args.controller} controller, 200 Hz; "
-          f"{args.pollers} pollers; load average {load_before[0]:.2f} before, {load_after[0]:.2f} after "
+          f"{args.pollers} pollers; {'no 3D view' if args.no_viewer else 'the 3D view on'}; load average {load_before[0]:.2f} before, {load_after[0]:.2f} after "
           f"({os.cpu_count()} cores)")
     print(f"request to the ramp's first sample: {_stats(e2e)} (target <= 50 ms)")
     print(f"  the feasibility check:            {_stats(checks)}")
-    print(f"  the rest (lead margin, hand-over): {_stats(rest)}")
+    print(f"  the rest (lead margin, hand-over, a second check when the first outlasted the lead): {_stats(rest)}")
+    print(f"  of it, client to the route:       {_stats(before)}")
     print(f"ramp: {min(ramps) if ramps else float('nan'):.3f}-{max(ramps) if ramps else float('nan'):.3f} s "
           f"(<= 1 s); {len(failures)} failed; {sum(1 for t in tries if t > 1)} checked again (the first check "
           "outlasted the lead)")

@@ -88,11 +88,13 @@ class ServerProcess:
         return self
 
     def loop_pids(self) -> list[int]:
-        """The loop process (multiprocessing's spawn child; the resource tracker is not it)."""
+        """The loop process: the spawned child that names itself airgait-loop once it is ready
+        (controller/runtime/worker.py; not the resource tracker, nor the live adjustments' check
+        process, airgait-check)."""
         out = []
         for pid in children_of(self.proc.pid) if self.proc else []:
             try:
-                if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                if Path(f"/proc/{pid}/comm").read_text().strip() == "airgait-loop":
                     out.append(pid)
             except OSError:
                 pass

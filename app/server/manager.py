@@ -55,6 +55,7 @@ class SessionManager:
         self._done = threading.Condition(self._lock)
         self._adjust_lock = threading.Lock()  # one live adjustment at a time (the loop has one request slot)
         self._request_no = 0
+        self._checker = None
 
     # ------------------------------------------------------------------------- lifecycle
     @property
@@ -82,6 +83,8 @@ class SessionManager:
         if self._loop is not None:
             self._loop.close()
             self._loop = None
+        if self._checker is not None:
+            self._checker.close()
         with self._lock:
             if self.current is not None:
                 self._finish(self.current["session_no"], "interrupted", "the server stopped during the session")
@@ -277,7 +280,8 @@ class SessionManager:
         checked_at = time.monotonic()
         config, params, trajectory, model, report, patient = self.build(req, session_id)
         self.refuse_infeasible(report, req, patient)
-        adjust = self._adjust_context(config, params, trajectory, model, patient, time.monotonic() - checked_at)
+        adjust = self._adjust_context(session_id, config, params, trajectory, model, patient,
+                                      time.monotonic() - checked_at)
         folder = self.store.session_dir(session_id)
         with self._lock:
             if self.current is not None:
@@ -307,32 +311,36 @@ class SessionManager:
     ADJUST_MARGIN_S = 0.012  # beyond the check: the live record's age, the loop's pick-up (a period each)
     ADJUST_TRIES = 3
 
-    def _adjust_context(self, config, params, trajectory, model, patient, check_s: float) -> dict:
-        """What a running session's adjustments are checked against (the server's mirror of the
-        loop's AdjustableTrajectory, the controller as set, the session's parameters)."""
+    @property
+    def checker(self):
+        """The live adjustments' check process (app/server/checker.py), started with the first session."""
+        if self._checker is None:
+            from .checker import AdjustChecker
+
+            self._checker = AdjustChecker()
+        return self._checker
+
+    def _adjust_context(self, session_id: str, config, params, trajectory, model, patient, check_s: float) -> dict:
+        """What a running session's adjustments need: the server's mirror of the loop's
+        AdjustableTrajectory, and the session as data for the check process (prepared now, while
+        the session starts)."""
         from controller.control.adjust import AdjustableTrajectory, guidance_of
         from controller.control.controllers import make_controller
 
         rate = config.rate_hz or params.control.rate_hz
-
-        def controller_for(traj):
-            return make_controller(config.controller, model, traj, config.base_force_n, config.lag_compensation,
-                                   rate)
-
-        first = controller_for(trajectory)
+        first = make_controller(config.controller, model, trajectory, config.base_force_n, config.lag_compensation,
+                                rate)
         orthosis = None  # the orthosis's own range, when the patient's is narrower (a refusal says which)
         if patient is not None:
             own, _ = self.base_params(PatientSettings.model_validate(patient["settings"]))
             if own.joints.rom_rad != params.joints.rom_rad:
-                from controller.model.orthosis import OrthosisModel
-
-                orthosis = OrthosisModel.from_params(own)
-        adjustable = AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None)
-        return {"adjustable": adjustable, "orthosis_model": orthosis, "guidance": guidance_of(first),
-                "controller_for": controller_for, "model": model, "rate_hz": rate,
-                "duration_s": config.duration_s, "seed": config.seed, "controller": config.controller,
-                "patient": patient, "params": params, "checks_s": [], "first_check_s": check_s, "approach_s": None,
-                "events": []}
+                orthosis = own.model_dump(mode="json")
+        setup = {"config": config.model_dump(mode="json"), "params": params.model_dump(mode="json"),
+                 "orthosis": orthosis}
+        self.checker.prepare(session_id, setup)
+        return {"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
+                "guidance": guidance_of(first), "setup": setup, "patient": patient, "checks_s": [],
+                "first_check_s": check_s, "approach_s": None, "events": []}
 
     def _approach_s(self, cur: dict) -> float | None:
         ctx = cur["adjust"]
@@ -356,7 +364,7 @@ class SessionManager:
         session's events.jsonl. ApiError: 404 (no such session), 409 (not running, not in its run
         phase, ended meanwhile), 422 (the field and why; nothing changes), 503 (the loop could not
         take it in time)."""
-        from controller.control.adjust import FIELD_UNITS, RAMP_S, AdjustmentRefused, check_adjustment
+        from controller.control.adjust import FIELD_UNITS, RAMP_S, AdjustmentRefused
 
         arrived = time.monotonic()
         with self._adjust_lock:
@@ -375,10 +383,10 @@ class SessionManager:
             start = check_s = None
             answer: dict | None = None
             tries = 0
-            # The check's duration ahead: the latest adjustments' (the median of three), else the
-            # session's own check at its start.
-            recent = sorted(ctx["checks_s"][-3:] or [ctx["first_check_s"]])
-            lead = 1.2 * recent[len(recent) // 2] + self.ADJUST_MARGIN_S
+            # The check's duration ahead: the longest of the latest three adjustments' (a check
+            # that outlasts the lead is made again: twice the time), else the session's own check.
+            first = self.checker.estimates.get(session_id, ctx["first_check_s"])
+            lead = 1.1 * max(ctx["checks_s"][-3:] or [first]) + self.ADJUST_MARGIN_S
             for _ in range(self.ADJUST_TRIES):
                 rec = self.live()
                 ours = rec is not None and rec.get("session_id") == session_id and rec.get("status") in (
@@ -397,13 +405,14 @@ class SessionManager:
                 start = rec["time_s"] - approach_s + lead
                 tries += 1
                 t0 = time.monotonic()
-                try:
-                    candidate = check_adjustment(adjustable, new, start, ctx["model"], ctx["duration_s"],
-                                                 ctx["rate_hz"], ctx["controller_for"], ctx["seed"], ctx["controller"],
-                                                 ctx["orthosis_model"])
-                except AdjustmentRefused as error:
-                    raise self._refusal(error, ctx) from None
+                verdict = self.checker.check(session_id, ctx["setup"],
+                                             [(c.start_s, c.new.as_dict()) for c in adjustable.changes],
+                                             new.as_dict(), start)
                 check_s = time.monotonic() - t0
+                if not verdict["ok"]:
+                    raise self._refusal(AdjustmentRefused(verdict["field"], verdict["message"], verdict["limit"],
+                                                          verdict["joint"], verdict["beyond"]), ctx)
+                candidate = adjustable.with_change(start, new)
                 ctx["checks_s"] = (ctx["checks_s"] + [check_s])[-10:]
                 if not changed:
                     break

@@ -149,6 +149,17 @@ def host_steal_s() -> float | None:
         return None
 
 
+def name_process(name: str) -> None:
+    """Name the calling process (its /proc/PID/comm, what ps and top show; Linux, at most 15
+    bytes): the loop process is ``airgait-loop``. Nothing happens where it cannot be done."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 def _normal_priority() -> None:
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -482,6 +493,7 @@ def worker_main(conn, live_raw, flags, parent_pid: int, adjust_raw=None) -> None
     from controller.runtime.adjust import AdjustChannel
 
     _lock_memory()
+    name_process("airgait-loop")
 
     live = LiveState(live_raw)
     channel = AdjustChannel(adjust_raw) if adjust_raw is not None else None
