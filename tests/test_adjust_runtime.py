@@ -121,6 +121,25 @@ def test_the_replay_of_an_adjusted_session_reproduces_it(adjusted):
     assert moved[1] > 0.02  # the comparison can tell a rig that differs
 
 
+@pytest.mark.parametrize("effects", [[], ["extra_mass:shank=0.5"]], ids=["nominal rig", "a heavier shank"])
+def test_the_diagnosis_of_an_adjusted_log_is_as_exact(tmp_path, params, effects):
+    """The diagnosis replays the logged commands against the logged reference: an adjusted session
+    on the nominal rig shows no discrepancy, one on a rig with an unmodelled shank mass names it."""
+    from controller.analysis.diagnosis import check_session_log, diagnose
+
+    config = SessionConfig(trajectory=TrajectorySpec(kind="sine", frequency_hz=F0), duration_s=14.0, name="d",
+                           effects=effects, seed=5)
+    script = ScriptedAdjuster([(3.0, FIRST), (7.0, SECOND)])
+    result = run_session(config, tmp_path, adjust=script)
+    assert result.meta["adjustments"]["count"] == 2
+    diag = diagnose(check_session_log(read_log(result.folder)), params)
+    if not effects:
+        assert diag.verdict == "no_discrepancy", diag.sentence
+    else:
+        assert diag.findings and diag.findings[0].cause == "extra_mass" and diag.findings[0].where == "shank", \
+            diag.sentence
+
+
 # ------------------------------------------------------------------ the hand-over to the loop
 class _Loop:
     """The loop's side of an AdjustChannel on a session reference (approach 1 s)."""
