@@ -4,8 +4,8 @@ Per period k (session time t = k / rate_hz):
 
     stop?  ->  soft stop? (begin the retreat)  ->  pace to t  ->  device.advance_to(t)
     ->  meas = device.read()  ->  supervision (stale, out of range, stuck, tracking error)
-    ->  a live adjustment waiting? (take it)  ->  ref = reference(t)  ->  out = controller.step(ref, meas)  ->  verdict = safety.filter(...)
-    ->  device.command(...)  ->  log row  ->  observer(sample)
+    ->  a live adjustment waiting? (take it)  ->  ref = reference(t)  ->  out = controller.step(ref, meas)
+    ->  verdict = safety.filter(...)  ->  device.command(...)  ->  log row  ->  observer(sample)
 
 Phases (controller/runtime/phases.py): an optional **approach** to the trajectory's first state,
 the **run** (the trajectory, ``duration_s`` long), and an optional **retreat** to rest after the

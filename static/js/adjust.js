@@ -60,20 +60,24 @@ export function mountAdjust(root, ctx) {
     r.error.hidden = true;
   }
 
+  // DOM writes only where something changed (the Live view redraws its plots at the display's rate).
+  const put = (node, key, value) => { if (node[key] !== value) node[key] = value; };
+
   function render() {
     const running = session.id === sessionId && session.status === "running" && session.phase === "run" && settings;
-    note.textContent = !session.id ? "No session: the settings can be changed while a session runs."
+    const words = !session.id ? "No session: the settings can be changed while a session runs."
       : !settings ? "Reading the session's settings…"
         : running ? `Changes ramp in over ${fmt(settings.ramp_s, 1)} s; each is checked first, as a new session is.`
           : ACTIVE.has(session.status) ? `Adjustable in the run phase (the session is ${session.status}).`
             : `The session is ${session.status || "over"}: nothing to adjust.`;
+    put(note, "textContent", words);
     for (const r of Object.values(rows)) {
       const none = settings && r.c.name === "guidance_fraction" && settings.guidance_fraction === null;
-      r.wrap.hidden = Boolean(none);
-      const off = !running || busy;
-      for (const b of [r.minus, r.plus, r.set]) b.disabled = off;
-      r.input.disabled = !running;
-      r.hint.textContent = settings && !none ? `now ${shown(r.c, settings[r.c.name])}` : "";
+      put(r.wrap, "hidden", Boolean(none));
+      const off = Boolean(!running || busy);
+      for (const b of [r.minus, r.plus, r.set]) put(b, "disabled", off);
+      put(r.input, "disabled", !running);
+      put(r.hint, "textContent", settings && !none ? `now ${shown(r.c, settings[r.c.name])}` : "");
       if (settings && document.activeElement !== r.input && r.input.dataset.shown !== shown(r.c, settings[r.c.name])) {
         r.input.value = shown(r.c, settings[r.c.name]);
         r.input.dataset.shown = r.input.value;
