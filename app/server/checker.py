@@ -5,11 +5,10 @@ rest of the session simulated on the nominal plant), and the check sits between 
 the ramp's start (issue 17: within 50 ms). In the server's process it shares the interpreter with
 the event loop, the live stream and the 3D view, and took 1.5-2.5 times as long as alone
 (benchmarks/bench_adjust.py); and while it ran, every other request waited on it. So it runs in
-one spawned process, prepared when a session starts (``prepare``: the session's model, trajectory
-and controller built once, and one check of the same size made, whose duration is the first
-estimate of how far ahead the server must start a ramp). Each check sends the session's accepted
-changes and the new one; the worker rebuilds the adjusted reference from them (the same floats as
-the loop's). A worker that fails (killed, broken) is replaced, and the check made in the server's
+one spawned process, started with the server (``airgait serve``; else with the first adjustment)
+and prepared when a session starts (``prepare``: the session's model, trajectory and controller
+built once). Each check sends the session's accepted changes and the new one; the worker rebuilds
+the adjusted reference from them (the same floats as the loop's). A worker that fails (killed, broken) is replaced, and the check made in the server's
 process meanwhile: no change is ever applied unchecked.
 """
 
@@ -99,19 +98,15 @@ def check_change(key: str, setup: dict, changes: list, new: dict, start_s: float
     return {"ok": True}
 
 
-def warm(key: str, setup: dict) -> float:
-    """Build the session's material and make one check of an adjustment's size (the ramp and a
-    period on the grid, the nominal simulator over them): its duration [s]."""
-    from controller.control.adjust import RAMP_S
-    from controller.control.feasibility import check_trajectory
+def warm(key: str | None = None, setup: dict | None = None) -> None:
+    """Import what a check needs (at the worker's start) and build a session's material (at the
+    session's start): the first check then does the check's work only."""
+    import controller.control.adjust  # noqa: F401
+    import controller.control.feasibility  # noqa: F401
+    import controller.runtime.session  # noqa: F401
 
-    b = _built(key, setup)
-    config = b["config"]
-    window = b["base"].window(0.0)
-    t0 = time.perf_counter()
-    check_trajectory(window, b["model"], config.duration_s, b["rate_hz"], b["controller_for"](window), config.seed,
-                     transient_s=RAMP_S)
-    return time.perf_counter() - t0
+    if key is not None:
+        _built(key, setup)
 
 
 class AdjustChecker:
@@ -120,7 +115,10 @@ class AdjustChecker:
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
-        self.estimates: dict[str, float] = {}  # session key -> the warm-up check's duration [s]
+
+    def start(self) -> None:
+        """Spawn the worker and import what it needs now (the server's start-up), not during a session."""
+        self._submit(warm)
 
     def _executor(self) -> ProcessPoolExecutor:
         with self._lock:
@@ -135,14 +133,15 @@ class AdjustChecker:
                 self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
-    def prepare(self, key: str, setup: dict) -> None:
-        """Build the session's material in the worker and time one check (in the background)."""
+    def _submit(self, fn, *args) -> None:
         try:
-            future = self._executor().submit(warm, key, setup)
+            self._executor().submit(fn, *args)
         except RuntimeError:  # a broken or shut pool: the next check replaces it
             self._broken()
-            return
-        future.add_done_callback(lambda f: self.estimates.__setitem__(key, f.result()) if not f.exception() else None)
+
+    def prepare(self, key: str, setup: dict) -> None:
+        """Build a session's material in the worker (in the background, as the session starts)."""
+        self._submit(warm, key, setup)
 
     def check(self, key: str, setup: dict, changes: list, new: dict, start_s: float, timeout_s: float = 10.0) -> dict:
         """The check (check_change), in the worker; in this process when the worker fails."""

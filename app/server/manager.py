@@ -70,6 +70,7 @@ class SessionManager:
         self.store.mark_unfinished_interrupted()
         if self.eager_loop:
             self.loop.start()
+            self.checker.start()  # the live adjustments' check process, ready before any session
 
     def close(self, wait_s: float = 5.0) -> None:
         with self._lock:
@@ -337,7 +338,8 @@ class SessionManager:
                 orthosis = own.model_dump(mode="json")
         setup = {"config": config.model_dump(mode="json"), "params": params.model_dump(mode="json"),
                  "orthosis": orthosis}
-        self.checker.prepare(session_id, setup)
+        if self._checker is not None:  # started with the server (airgait serve); else at the first adjustment
+            self._checker.prepare(session_id, setup)
         return {"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
                 "guidance": guidance_of(first), "setup": setup, "patient": patient, "checks_s": [],
                 "first_check_s": check_s, "approach_s": None, "events": []}
@@ -385,8 +387,7 @@ class SessionManager:
             tries = 0
             # The check's duration ahead: the longest of the latest three adjustments' (a check
             # that outlasts the lead is made again: twice the time), else the session's own check.
-            first = self.checker.estimates.get(session_id, ctx["first_check_s"])
-            lead = 1.1 * max(ctx["checks_s"][-3:] or [first]) + self.ADJUST_MARGIN_S
+            lead = 1.1 * max(ctx["checks_s"][-3:] or [ctx["first_check_s"]]) + self.ADJUST_MARGIN_S
             for _ in range(self.ADJUST_TRIES):
                 rec = self.live()
                 ours = rec is not None and rec.get("session_id") == session_id and rec.get("status") in (
