@@ -327,6 +327,7 @@ class SessionManager:
         the session starts)."""
         from controller.control.adjust import AdjustableTrajectory, guidance_of
         from controller.control.controllers import make_controller
+        from controller.control.feasibility import SETTLE_S
 
         rate = config.rate_hz or params.control.rate_hz
         first = make_controller(config.controller, model, trajectory, config.base_force_n, config.lag_compensation,
@@ -341,8 +342,9 @@ class SessionManager:
         if self._checker is not None:  # started with the server (airgait serve); else at the first adjustment
             self._checker.prepare(session_id, setup)
         return {"adjustable": AdjustableTrajectory(trajectory, first.base_force_n, guidance_of(first) is not None),
-                "guidance": guidance_of(first), "setup": setup, "patient": patient, "checks_s": [],
-                "first_check_s": check_s, "approach_s": None, "events": []}
+                "guidance": guidance_of(first), "setup": setup, "patient": patient, "check_rates": [],
+                # the session's own check simulated about a period and the settling time
+                "first_check_rate": check_s / (trajectory.period_s + SETTLE_S), "approach_s": None, "events": []}
 
     def _approach_s(self, cur: dict) -> float | None:
         ctx = cur["adjust"]
@@ -367,6 +369,7 @@ class SessionManager:
         phase, ended meanwhile), 422 (the field and why; nothing changes), 503 (the loop could not
         take it in time)."""
         from controller.control.adjust import FIELD_UNITS, RAMP_S, AdjustmentRefused
+        from controller.control.feasibility import SETTLE_S
 
         arrived = time.monotonic()
         with self._adjust_lock:
@@ -385,9 +388,11 @@ class SessionManager:
             start = check_s = None
             answer: dict | None = None
             tries = 0
-            # The check's duration ahead: the longest of the latest three adjustments' (a check
-            # that outlasts the lead is made again: twice the time), else the session's own check.
-            lead = 1.1 * max(ctx["checks_s"][-3:] or [ctx["first_check_s"]]) + self.ADJUST_MARGIN_S
+            # The check's duration ahead (a check that outlasts the lead is made again: twice the
+            # time). What the check simulates (the ramp, a period at the new speed, the settling) [s]; it
+            # takes about as long per simulated second as the latest checks did.
+            span_s = RAMP_S + new.period_s + max(SETTLE_S, RAMP_S)
+            lead = 1.1 * max(ctx["check_rates"][-3:] or [ctx["first_check_rate"]]) * span_s + self.ADJUST_MARGIN_S
             for _ in range(self.ADJUST_TRIES):
                 rec = self.live()
                 ours = rec is not None and rec.get("session_id") == session_id and rec.get("status") in (
@@ -414,7 +419,7 @@ class SessionManager:
                     raise self._refusal(AdjustmentRefused(verdict["field"], verdict["message"], verdict["limit"],
                                                           verdict["joint"], verdict["beyond"]), ctx)
                 candidate = adjustable.with_change(start, new)
-                ctx["checks_s"] = (ctx["checks_s"] + [check_s])[-10:]
+                ctx["check_rates"] = (ctx["check_rates"] + [check_s / span_s])[-10:]
                 if not changed:
                     break
                 self._request_no += 1
