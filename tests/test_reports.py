@@ -448,16 +448,6 @@ def test_export_without_names_and_with_them(signed, tmp_path):
         reports.export_patient_zip(root, "../p-7")
 
 
-def test_events_reader_agrees_with_the_runtimes_when_both_exist(session):
-    """app/reports/events.py stands in for controller/runtime/events.py (issue 17) until it lands."""
-    runtime = pytest.importorskip("controller.runtime.events", reason="issue 17's events reader not merged yet")
-    from app.reports.events import scan_events
-
-    with open(session / "events.jsonl", "a") as handle:
-        handle.write('not json\n[1, 2]\n{"kind": "note"}\n{"time_s": 9.5, "kind": "note", "text": "cut')
-    assert scan_events(session) == runtime.scan_events(session)
-
-
 def test_damaged_optional_files_are_said_and_left_out(session):
     with open(session / "events.jsonl", "a") as handle:
         handle.write('{"time_s": 9.0, "kind": "alarm", "prio')  # a line cut short by a crash

@@ -291,7 +291,7 @@ def _rom(logged: dict) -> dict | None:
 
 
 def read_events(folder: Path, problems: list[str]) -> list[dict]:
-    from .events import scan_events  # TO BE REPLACED by controller.runtime.events (issue17adjust)
+    from controller.runtime.events import scan_events
 
     try:
         events, skipped = scan_events(folder)
